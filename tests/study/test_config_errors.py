@@ -63,6 +63,8 @@ def test_bad_config_gives_one_error_line_and_exit_2(case, tmp_path, monkeypatch,
     ({"target": {"angle_deg": 95.0}}, "target.angle_deg"),
     ({"runner": "nosuchmodule_xyz:run"}, "runner"),
     ({"runner": "demcal.study.runners:nope"}, "runner"),
+    ({"runner": "demcal.study.runners:repose_runner", "rig": "repose-tiny",
+      "runner_options": {"response": "angle_z_deg"}}, "runner_options.response"),
     ({"study": {"seeed": 1}}, "study.seeed"),
     ({"materials": {"tea": {"density_kg_m3": -1.0, "shear_modulus_pa": 3.3e6, "poisson_ratio": 0.4}}},
      "materials.tea.density_kg_m3"),
@@ -89,3 +91,33 @@ def test_missing_rig_for_the_default_runner():
     data.pop("runner")
     with pytest.raises(DemcalError, match="^rig: missing"):
         parse_study_config(data)
+
+
+def test_the_repose_runner_returns_the_configured_response(monkeypatch):
+    """angle_deg carries the chosen measurement; the paper's +X/+Y mean stays as angle_xy_deg;
+    an unmeasurable response comes back as NaN (recorded as a failed run, never as a number)."""
+    import math
+
+    from demcal.rigs import repose
+    from demcal.study.runners import repose_runner
+
+    class FakeResult:
+        angle_deg = 31.0
+
+        def __init__(self, all_round):
+            self.all_round = all_round
+
+        def to_dict(self):
+            return {"angle_deg": 31.0, "angle_x_deg": 30.0, "angle_y_deg": 32.0,
+                    "angle_all_round_deg": self.all_round}
+
+    rig = repose.load_repose_config("repose-tiny")
+    monkeypatch.setattr(repose, "load_repose_config", lambda *a, **k: rig)
+    monkeypatch.setattr(repose, "run_repose_test", lambda *a, **k: FakeResult(28.5))
+    out = repose_runner({}, 0, None, rig="repose-tiny", response="angle_all_round_deg")
+    assert out["angle_deg"] == 28.5 and out["angle_xy_deg"] == 31.0 and out["response"] == "angle_all_round_deg"
+    assert repose_runner({}, 0, None, rig="repose-tiny")["angle_deg"] == 31.0
+    monkeypatch.setattr(repose, "run_repose_test", lambda *a, **k: FakeResult(None))
+    assert math.isnan(repose_runner({}, 0, None, rig="repose-tiny", response="angle_all_round_deg")["angle_deg"])
+    with pytest.raises(DemcalError, match="^runner_options.response: unknown response"):
+        repose_runner({}, 0, None, rig="repose-tiny", response="angle_z_deg")

@@ -211,3 +211,33 @@ def test_materials_from_a_demcal_lab_result(tmp_path):
     props = properties_from_csv(sheets)
     assert tea == {"density_kg_m3": props.density.mean, "shear_modulus_pa": props.shear_modulus.mean,
                    "poisson_ratio": props.poisson_ratio.mean}
+
+
+def test_failed_runs_that_leave_the_quadratic_inestimable_fall_back_to_a_smaller_model(tmp_path, planted_study):
+    """The four Box-Behnken runs with X2 and X3 both at +-1 fail: X2*X3 is never seen, so neither
+    the quadratic nor the 2FI model is estimable; the study fits the linear model and records
+    why, instead of stopping on an aliasing error."""
+    from demcal.study.config import parse_study_config
+    from demcal.study.study import run_study
+
+    _, _, reference_dir = planted_study
+    with StudyStore(reference_dir) as store:
+        box = store.stage("box_behnken")
+    x2, x3, x5 = (box["factors"][n] for n in ("tea_tea_static_friction", "tea_tea_rolling_friction",
+                                              "tea_pvc_static_friction"))
+    # X5 at its centre: the ascent steps n-1 and n+1 (all three low or all high) do not match
+    corners = [{"tea_tea_static_friction": a, "tea_tea_rolling_friction": b, "tea_pvc_static_friction": x5["centre"]}
+               for a in (x2["low"], x2["high"]) for b in (x3["low"], x3["high"])]
+    cfg = parse_study_config(study_dict(runner_options={**PLANTED, "fail_when": corners},
+                                        execution={"on_failure": "continue", "max_retries": 0}))
+    messages: list[str] = []
+    result = run_study(cfg, tmp_path / "s", inline=True, report=False, log=messages.append)
+    with StudyStore(tmp_path / "s") as store:
+        box = store.stage("box_behnken")
+        failed = [r for r in store.runs() if r.status == "failed"]
+    assert len(failed) == 4 and {r.stage for r in failed} == {"box_behnken"}
+    model = next(d for d in box["decisions"] if d["what"] == "model")
+    assert model["value"] == "linear" and "inestimable" in model["reason"] and "4 failed" in model["reason"]
+    assert box["analysis"]["model"] == "linear"
+    assert any("fitted the linear model instead" in m for m in messages)
+    assert len(result.calibrated) == 6

@@ -368,6 +368,10 @@ def _check_semantics(cfg: StudyConfig) -> None:
     _check_runner(cfg.runner)
     if cfg.runner == DEFAULT_RUNNER and cfg.rig is None:
         raise DemcalError("missing; the repose runner needs a rig: rig = 'repose.toml' or an inline [rig] table", field="rig")
+    if cfg.runner == DEFAULT_RUNNER and "response" in cfg.runner_options:
+        from demcal.study.runners import check_repose_response
+
+        check_repose_response(str(cfg.runner_options["response"]))
 
 
 def _check_runner(spec: str) -> None:

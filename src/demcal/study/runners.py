@@ -157,22 +157,24 @@ def planted_response(params: dict[str, float], seed: int, out_dir: str | Path | 
                      ranges: dict[str, list[float]] | None = None,
                      noise_sd: float = 0.15,
                      sleep_s: float = 0.0,
-                     fail_when: dict[str, float] | None = None,
+                     fail_when: dict[str, float] | list[dict[str, float]] | None = None,
                      crash_when: dict[str, float] | None = None,
                      crash_once_marker: str | None = None) -> dict[str, Any]:
     """angle = b0 + sum b_i c_i + sum b_ij c_i c_j + sum b_ii c_i^2 + N(0, noise_sd), seeded.
 
     c_i = 2 (x_i - mid_i) / (high_i - low_i) is the coded level of x_i in `ranges` (default: the
     paper's Table 2). Interaction keys are "a*b". `sleep_s` stands in for simulation time;
-    `fail_when = {name: value, ...}` raises when every listed parameter has that value, and
+    `fail_when = {name: value, ...}` (or a list of such) raises when every listed parameter has
+    that value, and
     `crash_when` kills the worker process (os._exit) at such a point every time, and
     `crash_once_marker = "path"` kills it the first time, when the marker file does not exist yet
     (all three to test failure handling).
     """
     linear = PLANTED_LINEAR if linear is None else linear
     ranges = {k: tuple(v) for k, v in (ranges or PLANTED_RANGES).items()}
-    if fail_when and all(name in params and abs(params[name] - value) < 1e-12 for name, value in fail_when.items()):
-        raise RuntimeError(f"planted failure at {fail_when}")
+    for when in ([fail_when] if isinstance(fail_when, dict) else fail_when or []):
+        if all(name in params and abs(params[name] - value) < 1e-12 for name, value in when.items()):
+            raise RuntimeError(f"planted failure at {when}")
     if crash_when and all(name in params and abs(params[name] - value) < 1e-12 for name, value in crash_when.items()):
         os._exit(3)
     if crash_once_marker is not None:
@@ -206,14 +208,29 @@ def planted_response(params: dict[str, float], seed: int, out_dir: str | Path | 
 # --- the default: the virtual cylinder-lifting test ------------------------------------------
 
 
+# what a study may calibrate against: the paper's mean of the +X and +Y angles, one of them, or
+# the mean over all azimuthal sectors (far less seed noise on small piles of large leaves)
+REPOSE_RESPONSES = ("angle_deg", "angle_x_deg", "angle_y_deg", "angle_all_round_deg")
+
+
+def check_repose_response(response: str) -> str:
+    if response not in REPOSE_RESPONSES:
+        raise DemcalError(f"unknown response {response!r}; use one of {', '.join(REPOSE_RESPONSES)} "
+                          "(angle_deg = mean of +X and +Y as in the paper)", field="runner_options.response")
+    return response
+
+
 def repose_runner(params: dict[str, float], seed: int, out_dir: str | Path | None = None, *,
-                  rig: str | dict[str, Any], pictures: bool = True) -> dict[str, Any]:
+                  rig: str | dict[str, Any], pictures: bool = True, response: str = "angle_deg") -> dict[str, Any]:
     """One repose test of demcal.rigs.repose at the design point `params` (contact parameters).
 
     `rig` is the full repose config as a dict (the study merges its materials and templates into
     the rig's file or inline table before any run; see study.effective_rig) or a path/preset name.
     Pile pictures (PNG) written by the rig into `out_dir` are listed under "pictures".
+    `response` names the measured angle the study fits (returned as "angle_deg"; the rig's own
+    mean of +X and +Y stays under "angle_xy_deg"): the paper's "angle_deg" or "angle_all_round_deg".
     """
+    check_repose_response(response)
     from demcal.rigs import repose
 
     if isinstance(rig, dict):
@@ -222,7 +239,10 @@ def repose_runner(params: dict[str, float], seed: int, out_dir: str | Path | Non
         config = repose.load_repose_config(rig, overrides=params)
     result = repose.run_repose_test(config, seed=seed, out_dir=out_dir if pictures else None)
     out = dict(result.to_dict())
-    out["angle_deg"] = float(result.angle_deg)
+    out["angle_xy_deg"] = out["angle_deg"]
+    value = out.get(response)
+    out["angle_deg"] = float("nan") if value is None else float(value)  # NaN: the run is recorded as failed
+    out["response"] = response
     if out_dir is not None:
         out["pictures"] = sorted(p.name for p in Path(out_dir).glob("*.png"))
     return out

@@ -462,13 +462,12 @@ class Study:
         used = [i for i, p in enumerate(points) if p.point in angles]
         coded = np.asarray(design.coded)[used]
         response = np.array([np.mean(angles[points[i].point]) for i in used])
-        model = "quadratic"
         decisions = [level_decision.to_dict(), kind_decision.to_dict()]
         if len(used) < len(points):
             decisions.append(Decision("runs used in the fit", len(used),
                                       f"{len(points) - len(used)} run(s) failed; fitted on the others").to_dict())
-        surface = fit_response_surface(coded, response, [f.label for f in box], model=model, factors=box)
-        decisions.append(Decision("model", model, "quadratic polynomial in coded units (the paper's Eq. 6)").to_dict())
+        surface, model, why = self._fit_surface(coded, response, box, failed=len(points) - len(used))
+        decisions.append(Decision("model", model, why).to_dict())
         coded_by_point = {i + 1: {f.label: float(design.coded[i, j]) for j, f in enumerate(box)} for i in range(design.n_runs)}
         self._save("box_behnken", {
             "design": kind, "factors": {f.name: {"code": f.label, "low": f.low, "high": f.high, "centre": f.centre} for f in box},
@@ -477,6 +476,32 @@ class Study:
             "interacting_pairs": _interacting_pairs(surface)})
         self.log(f"response surface: R2 = {surface.r2:.4f}, model p = {surface.model_p:.3g}")
         return surface, box
+
+    def _fit_surface(self, coded, response, box, failed: int):
+        """The paper's quadratic model (Eq. 6); when failed runs leave it inestimable, the largest
+        smaller model the remaining runs support (2FI, then linear), with the reason recorded."""
+        from demcal.doe import fit_response_surface
+
+        labels = [f.label for f in box]
+        full = "quadratic polynomial in coded units (the paper's Eq. 6)"
+        try:
+            return fit_response_surface(coded, response, labels, model="quadratic", factors=box), "quadratic", full
+        except DemcalError as exc:
+            if failed == 0:
+                raise
+            first_error = str(exc)
+        for model in ("2fi", "linear"):
+            try:
+                surface = fit_response_surface(coded, response, labels, model=model, factors=box)
+            except DemcalError:
+                continue
+            self.log(f"response surface: the quadratic model is not estimable from the runs left ({first_error}); "
+                     f"fitted the {model} model instead")
+            return surface, model, (f"{failed} failed run(s) left the quadratic model inestimable ({first_error}); "
+                                    f"the {model} model is the largest the remaining runs support")
+        raise StudyStopped(f"box_behnken: {failed} run(s) failed and the {len(response)} left cannot fit even a "
+                           f"linear model ({first_error}); see `demcal study status` for the failures, fix the "
+                           "rig and run the same command again (finished runs are kept)")
 
     def _optimum(self, surface, box, plan: AscentPlan) -> dict[str, float]:
         from demcal.doe import optimize_to_target
