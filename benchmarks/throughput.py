@@ -22,11 +22,19 @@ particle-step, contacts per particle at the end (sphere-sphere overlaps counted 
 final positions with a k-d tree, wall contacts separately), peak RSS and the Python-side
 tracemalloc peak; and the growth of the time per particle-step from the smallest to the
 largest N (target < 30 %).
+
+Beside each plain bed, by default, a bed of bonded leaves with about the same number of
+spheres (issue 4): ``round(N / 202)`` coarse one-bud-two-leaves templates (r = 1 mm, 202
+spheres and 534 Bonding V2 parallel bonds each) stacked flat in an open-top box and falling
+onto each other (``benchmarks/bonded_throughput.py`` builds it), same materials and dt;
+``bonded_over_plain_rate`` is its particle-steps per second over the plain bed's, both
+measured in this invocation. ``--no-bonded`` skips it.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -175,9 +183,30 @@ def run_one(n: int, steps: int, warmup: int, device: str) -> dict:
     }
 
 
-def run_in_subprocess(n: int, steps: int, warmup: int, device: str) -> dict:
+LEAF_SPHERES = 202  # coarse (r = 1 mm) one-bud-two-leaves template
+
+
+def run_one_bonded(n: int, steps: int, warmup: int, device: str) -> dict:
+    """Time `steps` steps of a bed of bonded leaves with about n spheres in this process."""
+    import bonded_throughput
+
+    n_leaves = max(1, round(n / LEAF_SPHERES))
+    t0 = time.perf_counter()
+    sim, _ = bonded_throughput.build_leaf_bed(n_leaves, "one_bud_two_leaves", 1e-3, device)
+    t_build = time.perf_counter() - t0
+    wall, rate = bonded_throughput.timed(sim, steps, warmup)
+    rss_peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    return {
+        "engine": "demcal", "case": "bonded leaf bed", "device": device, "n_leaves": n_leaves,
+        "n_spheres": int(sim.n_active), "n_bonds": int(sim.bond_count()), "broken_bonds": int(sim.broken_bond_count()),
+        "steps": steps, "warmup_steps": warmup, "dt_s": sim.dt, "wall_time_s": wall, "build_time_s": t_build,
+        "particle_steps_per_s": rate, "time_per_particle_step_s": 1.0 / rate, "peak_rss_bytes": int(rss_peak),
+    }
+
+
+def run_in_subprocess(n: int, steps: int, warmup: int, device: str, bonded: bool = False) -> dict:
     cmd = [sys.executable, os.path.abspath(__file__), "--worker", str(n), "--steps", str(steps),
-           "--warmup", str(warmup), "--device", device]
+           "--warmup", str(warmup), "--device", device] + (["--worker-bonded"] if bonded else [])
     out = subprocess.run(cmd, check=True, capture_output=True, text=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
@@ -206,22 +235,33 @@ def parse_args(argv=None):
                    help="timed steps for sizes >= 100k (default: --steps)")
     p.add_argument("--warmup", type=int, default=300, help="untimed steps first (compile, first neighbour build)")
     p.add_argument("--device", default="cpu", help='"cpu" or "cuda"')
+    p.add_argument("--no-bonded", action="store_true", help="skip the bonded leaf bed beside each plain bed")
     p.add_argument("--worker", type=int, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--worker-bonded", action="store_true", help=argparse.SUPPRESS)
     return p.parse_args(argv)
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
     if args.worker is not None:
-        print(json.dumps(run_one(args.worker, args.steps, args.warmup, args.device)))
+        run = run_one_bonded if args.worker_bonded else run_one
+        with contextlib.redirect_stdout(sys.stderr):  # stdout carries only the JSON line
+            out = run(args.worker, args.steps, args.warmup, args.device)
+        print(json.dumps(out))
         return 0
-    results = []
+    results, bonded = [], []
     for n in args.sizes:
         steps = args.steps_large if (args.steps_large and n >= 100_000) else args.steps
         results.append(run_in_subprocess(n, steps, args.warmup, args.device))
         print(f"# N={n}: {results[-1]['particle_steps_per_s'] / 1e6:.3f} M particle-steps/s", file=sys.stderr)
+        if not args.no_bonded:
+            b = run_in_subprocess(n, steps, args.warmup, args.device, bonded=True)
+            b["bonded_over_plain_rate"] = b["particle_steps_per_s"] / results[-1]["particle_steps_per_s"]
+            bonded.append(b)
+            print(f"# N={n} bonded leaves: {b['particle_steps_per_s'] / 1e6:.3f} M particle-steps/s "
+                  f"({b['bonded_over_plain_rate']:.2f} of plain)", file=sys.stderr)
     print(json.dumps({"benchmark": "demcal settling bed", "machine": machine_info(), "results": results,
-                      "time_per_particle_step_growth": growth(results)}, indent=2))
+                      "bonded_leaf_beds": bonded, "time_per_particle_step_growth": growth(results)}, indent=2))
     return 0
 
 
