@@ -5,10 +5,11 @@ One case, the same parameters in both codes: mono-sized spheres R 1 mm ("glass b
 a reduced shear modulus, as is usual to afford the time step: density 2500 kg/m^3,
 G 5 MPa, Poisson 0.25), PVC cylinder and plate (1200 kg/m^3, 18 GPa, 0.45); Hertz-Mindlin
 with constant-torque rolling friction. By default both codes run the SAME rolling model,
-LIGGGHTS' ``rolling_friction cdt`` (demcal ``Simulation(rolling_model="cdt")``: torque
+LIGGGHTS' ``rolling_friction cdt`` (demcal rig config ``solver.rolling_model = "cdt"``: torque
 against the pair's relative spin, lever R* = R/2 between equal spheres, R - d/2 against a
 wall), with the same coefficients, and without demcal's cap against reversing the relative
-spin within a step (``--rolling-cap`` turns it on; LIGGGHTS has none). ``--rolling-model A``
+spin within a step (``solver.rolling_reversal_cap = false``; ``--rolling-cap`` turns it on;
+LIGGGHTS has none). ``--rolling-model A``
 runs demcal with EDEM's type A instead (torque against each sphere's own spin, lever R_i) and doubles LIGGGHTS'
 particle-particle coefficient so the torque between equal spheres has the same size (the
 two models still differ: type A also resists rigid co-rotation, cdt does not);
@@ -21,15 +22,22 @@ written to an STL for LIGGGHTS' ``fix mesh/surface`` and moved with ``fix move/m
 Sequence. demcal: ``demcal.rigs.repose.run_repose_test`` (factory fill inside the cylinder,
 settle, lift at 0.2 m/s until the cylinder clears the pile top by 5 mm, rest; its own
 kinetic-energy criteria). LIGGGHTS: ``insert/pack`` of all beads at once inside the
-cylinder (seeds: primes > 10000), settle for a fixed time, lift by (pile top + 5 mm)
+cylinder (seeds: primes > 10000; benchmark seed k -> the k-th primes after three fixed
+bases, see ``liggghts_seeds``), settle for a fixed time, lift by (pile top + 5 mm)
 at 0.2 m/s, rest for a fixed time, dump. Both piles are measured by the same function,
 ``demcal.measure.measure_repose_angle`` (mean of +X and +Y; all round).
 
     python benchmarks/repose_vs_liggghts.py [--n-spheres 5000] [--rolling-model cdt|A]
-        [--skip-demcal] [--skip-liggghts] [--keep DIR] [--rolling-friction MU]
+        [--seeds 0 1 2 | --seed K] [--skip-demcal] [--skip-liggghts] [--keep DIR]
+        [--rolling-friction MU] [--out FILE]
 
-prints JSON with both angles, wall times and the difference (issue 5 target: within 2 deg).
-The two runs go back to back in one invocation (2 shared cores: never in parallel).
+prints JSON with both angles per seed, wall times, and per code the mean and sd over the
+seeds of the paper metric (mean of +X/+Y) and of the all-round mean, plus the difference
+of means demcal - LIGGGHTS with its standard error sqrt(sd_d^2/n_d + sd_L^2/n_L) (issue 5
+target: within 2 deg). Seed k drives both codes (demcal rig seed k; LIGGGHTS insertion
+primes of k). All runs go back to back in one invocation, LIGGGHTS then demcal for each
+seed (2 shared cores: never in parallel); ``--out`` rewrites the JSON after every run so a
+failure keeps what has finished.
 """
 
 from __future__ import annotations
@@ -42,7 +50,6 @@ import subprocess
 import sys
 import tempfile
 import time
-from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -72,12 +79,42 @@ N_SECTORS = 36
 SEED_TEMPLATE, SEED_DISTRIBUTION, SEED_INSERT = 15485863, 32452843, 49979687
 
 
+def _is_prime(n: int) -> bool:
+    if n < 2 or n % 2 == 0:
+        return n == 2
+    f = 3
+    while f * f <= n:
+        if n % f == 0:
+            return False
+        f += 2
+    return True
+
+
+def _kth_prime_from(base: int, k: int) -> int:
+    """base (a prime) for k = 0, else the k-th prime above it."""
+    n = base
+    for _ in range(k):
+        n += 1
+        while not _is_prime(n):
+            n += 1
+    return n
+
+
+def liggghts_seeds(k: int) -> tuple[int, int, int]:
+    """LIGGGHTS seeds (template, distribution, insertion) of benchmark seed k >= 0: the k-th
+    primes after the three bases (k = 0: the bases, the seeds of the single-seed runs).
+    The bases lie ~17e6 apart, so seeds of different k and roles never coincide."""
+    if k < 0:
+        raise ValueError(f"seed {k}: use seeds >= 0")
+    return tuple(_kth_prime_from(b, k) for b in (SEED_TEMPLATE, SEED_DISTRIBUTION, SEED_INSERT))
+
+
 def bead_mass() -> float:
     # sphere mass m = rho 4/3 pi R^3
     return BEAD["density"] * 4.0 / 3.0 * math.pi * BEAD_RADIUS ** 3
 
 
-def repose_config(n_spheres: int):
+def repose_config(n_spheres: int, rolling_model: str = "cdt", reversal_cap: bool = False):
     """demcal rig config of the glass-bead case (plain spheres)."""
     from demcal.rigs.repose import ReposeConfig
 
@@ -101,7 +138,7 @@ def repose_config(n_spheres: int):
         "phases": {"criterion": "kinetic_energy", "kinetic_energy_per_mass": 1e-4, "fill_time_limit_s": 1.5,
                    "settle_min_time_s": 0.1, "settle_time_limit_s": 1.5, "rest_min_time_s": LIGGGHTS_REST_S,
                    "rest_time_limit_s": 2.0},
-        "solver": {"dt": DT},
+        "solver": {"dt": DT, "rolling_model": rolling_model, "rolling_reversal_cap": reversal_cap},
         "measure": {"n_sectors": N_SECTORS},
         "output": {"pictures": False, "vtu": False},
     }
@@ -141,14 +178,15 @@ def liggghts_material_block(rolling_model: str) -> str:
     return vl.material_block(BEAD, PVC, bead_bead, bead_pvc)
 
 
-def liggghts_deck(n_spheres: int, stl_name: str, dump_name: str, rolling_model: str = "cdt") -> str:
+def liggghts_deck(n_spheres: int, stl_name: str, dump_name: str, rolling_model: str = "cdt", seed: int = 0) -> str:
+    seed_template, seed_distribution, seed_insert = liggghts_seeds(seed)
     r_cyl = CYLINDER_DIAMETER_MM * 0.5e-3
     h_cyl = CYLINDER_HEIGHT_MM * 1e-3
     half_plate = PLATE_SIZE_MM * 0.5e-3
     pair = vl.PAIR_MODEL
     settle_steps = int(round(LIGGGHTS_SETTLE_S / DT))
     rest_steps = int(round(LIGGGHTS_REST_S / DT))
-    return f"""# glass-bead repose test, generated by benchmarks/repose_vs_liggghts.py
+    return f"""# glass-bead repose test, generated by benchmarks/repose_vs_liggghts.py (seed {seed})
 atom_style granular
 atom_modify map array
 boundary f f f
@@ -168,10 +206,10 @@ fix gravi all gravity 9.81 vector 0.0 0.0 -1.0
 fix cyl all mesh/surface file {stl_name} type 2
 fix walls all wall/gran {pair} mesh n_meshes 1 meshes cyl
 fix plate all wall/gran {pair} primitive type 2 zplane 0.0
-fix pts all particletemplate/sphere {SEED_TEMPLATE} atom_type 1 density constant {BEAD['density']:.6g} radius constant {BEAD_RADIUS:.6g}
-fix pdd all particledistribution/discrete {SEED_DISTRIBUTION} 1 pts 1.0
+fix pts all particletemplate/sphere {seed_template} atom_type 1 density constant {BEAD['density']:.6g} radius constant {BEAD_RADIUS:.6g}
+fix pdd all particledistribution/discrete {seed_distribution} 1 pts 1.0
 region fill cylinder z 0 0 {r_cyl - 1.5 * BEAD_RADIUS:.6g} {1.5 * BEAD_RADIUS:.6g} {h_cyl - 1.5 * BEAD_RADIUS:.6g} units box
-fix ins all insert/pack seed {SEED_INSERT} distributiontemplate pdd insert_every once overlapcheck yes all_in yes particles_in_region {n_spheres} region fill
+fix ins all insert/pack seed {seed_insert} distributiontemplate pdd insert_every once overlapcheck yes all_in yes particles_in_region {n_spheres} region fill
 fix integr all nve/sphere
 compute ztop all reduce max z
 thermo_style custom step atoms ke c_ztop
@@ -196,14 +234,14 @@ def read_dump(path: Path) -> tuple[np.ndarray, np.ndarray]:
     return rows[:, 1:4], rows[:, 4]
 
 
-def run_liggghts(n_spheres: int, workdir: Path, rolling_model: str = "cdt") -> dict:
+def run_liggghts(n_spheres: int, workdir: Path, rolling_model: str = "cdt", seed: int = 0) -> dict:
     from demcal.measure import measure_repose_angle
 
     exe = vl.find_liggghts()
     v, f = cylinder_mesh_of_rig(n_spheres)
     write_ascii_stl(workdir / "cylinder.stl", v, f, "cylinder")
     deck = workdir / "in.repose"
-    deck.write_text(liggghts_deck(n_spheres, "cylinder.stl", "pile.dump", rolling_model))
+    deck.write_text(liggghts_deck(n_spheres, "cylinder.stl", "pile.dump", rolling_model, seed))
     t0 = time.perf_counter()
     proc = subprocess.run([exe, "-in", deck.name, "-echo", "none", "-log", "log.repose"], cwd=workdir,
                           capture_output=True, text=True)
@@ -221,53 +259,88 @@ def run_liggghts(n_spheres: int, workdir: Path, rolling_model: str = "cdt") -> d
         measure_error = str(exc)
     lift = [int(x) for x in __import__("re").findall(r"LIFT_STEPS (\d+)", log)]
     loops = [float(x) for x in __import__("re").findall(r"Loop time of ([0-9.eE+-]+)", log)]
-    return {"engine": "LIGGGHTS", "executable": exe, "n_inserted": int(pos.shape[0]), "n_on_plate": int(on_plate.sum()),
+    return {"engine": "LIGGGHTS", "executable": exe, "seed": seed, "liggghts_seeds": list(liggghts_seeds(seed)),
+            "n_inserted": int(pos.shape[0]), "n_on_plate": int(on_plate.sum()),
             "angle_deg": float(m.angle_deg) if m else None, "measurement": m.to_dict() if m else measure_error,
             "pile_height_m": float(np.max(pos[on_plate, 2] + rad[on_plate])), "wall_time_s": wall,
             "loop_time_s": sum(loops), "simulated_time_s": LIGGGHTS_SETTLE_S + LIGGGHTS_REST_S + (lift[0] if lift else 0) * DT,
             "lift_steps": lift[0] if lift else None}
 
 
-@contextmanager
-def engine_rolling_model(rolling_model: str, reversal_cap: bool = True):
-    """Make the rig's Simulation use ``rolling_model`` (the rig config has no such setting yet)."""
-    import demcal.dem as dem
-
-    base = dem.Simulation
-
-    class _Simulation(base):
-        def __init__(self, *args, **kwargs):
-            kwargs.setdefault("rolling_model", rolling_model)
-            kwargs.setdefault("rolling_reversal_cap", reversal_cap)
-            super().__init__(*args, **kwargs)
-
-    dem.Simulation = _Simulation
-    try:
-        yield
-    finally:
-        dem.Simulation = base
-
-
-def run_demcal(n_spheres: int, seed: int, rolling_model: str = "cdt", reversal_cap: bool = True) -> dict:
+def run_demcal(n_spheres: int, seed: int, rolling_model: str = "cdt", reversal_cap: bool = False) -> dict:
     from demcal.rigs.repose import run_repose_test
 
-    cfg = repose_config(n_spheres)
-    with engine_rolling_model(rolling_model, reversal_cap):
-        res = run_repose_test(cfg, seed=seed)
+    cfg = repose_config(n_spheres, rolling_model, reversal_cap)
+    res = run_repose_test(cfg, seed=seed)
     d = res.to_dict()
-    return {"engine": "demcal", "rolling_model": rolling_model, "rolling_reversal_cap": reversal_cap, "angle_deg": d["angle_deg"], "n_on_plate": d["n_particles"],
+    return {"engine": "demcal", "seed": seed, "rolling_model": rolling_model, "rolling_reversal_cap": reversal_cap, "angle_deg": d["angle_deg"], "n_on_plate": d["n_particles"],
             "n_generated": d["n_bodies"], "wall_time_s": d["wall_time_s"], "simulated_time_s": d["simulated_time_s"],
             "phase_times_s": d["phase_times_s"], "measurement": d["measurement"], "lost_spheres": d["lost_spheres"],
             "dt_s": d["dt_s"]}
 
 
+def _metrics(run: dict | None) -> tuple[float | None, float | None]:
+    """(paper metric: mean of +X/+Y, all-round mean) of one run, None where not measured."""
+    if not run or run.get("angle_deg") is None or not isinstance(run.get("measurement"), dict):
+        return None, None
+    return run["angle_deg"], run["measurement"].get("angle_all_round_deg")
+
+
+def _stats(values: list[float]) -> dict:
+    v = np.asarray([x for x in values if x is not None and math.isfinite(x)], dtype=float)
+    n = int(v.size)
+    return {"n": n, "values": v.tolist(), "mean": float(v.mean()) if n else None,
+            "sd": float(v.std(ddof=1)) if n > 1 else None}
+
+
+def summarise(runs: list[dict]) -> dict:
+    """Per metric: mean and sd per code, difference of means demcal - LIGGGHTS and its
+    standard error sqrt(sd_d^2/n_d + sd_L^2/n_L) (None with fewer than 2 seeds a side)."""
+    out = {}
+    for i, metric in enumerate(("paper_mean_x_y", "all_round")):
+        lg = _stats([_metrics(r.get("liggghts"))[i] for r in runs])
+        dm = _stats([_metrics(r.get("demcal"))[i] for r in runs])
+        entry = {"liggghts": lg, "demcal": dm, "difference_of_means_deg": None, "difference_se_deg": None,
+                 "within_2_deg": None}
+        if lg["n"] and dm["n"]:
+            diff = dm["mean"] - lg["mean"]
+            entry["difference_of_means_deg"] = diff
+            entry["within_2_deg"] = bool(abs(diff) <= 2.0)
+            if lg["sd"] is not None and dm["sd"] is not None:
+                entry["difference_se_deg"] = math.sqrt(dm["sd"] ** 2 / dm["n"] + lg["sd"] ** 2 / lg["n"])
+        out[metric] = entry
+    return out
+
+
+def _fmt(x: float | None, spec: str = ".2f") -> str:
+    return "-" if x is None else format(x, spec)
+
+
+def print_table(runs: list[dict], summary: dict) -> None:
+    """Human-readable per-seed angles and the statistics, on stderr (stdout carries the JSON)."""
+    err = sys.stderr
+    print("# seed | LIGGGHTS +X/+Y mean, all round | demcal +X/+Y mean, all round", file=err)
+    for r in runs:
+        lp, la = _metrics(r.get("liggghts"))
+        dp, da = _metrics(r.get("demcal"))
+        print(f"# {r['seed']:4d} | {_fmt(lp):>6} {_fmt(la):>6} | {_fmt(dp):>6} {_fmt(da):>6}", file=err)
+    for metric, e in summary.items():
+        lg, dm = e["liggghts"], e["demcal"]
+        print(f"# {metric}: LIGGGHTS {_fmt(lg['mean'])} (sd {_fmt(lg['sd'])}, n {lg['n']}); demcal "
+              f"{_fmt(dm['mean'])} (sd {_fmt(dm['sd'])}, n {dm['n']}); difference "
+              f"{_fmt(e['difference_of_means_deg'], '+.2f')} +- {_fmt(e['difference_se_deg'])} (se) deg", file=err)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--n-spheres", type=int, default=5000)
-    p.add_argument("--seed", type=int, default=0, help="demcal rig seed")
+    p.add_argument("--seed", type=int, default=0, help="one seed (demcal rig seed, LIGGGHTS primes of it)")
+    p.add_argument("--seeds", type=int, nargs="+", default=None, metavar="S",
+                   help="several seeds, run one after another (overrides --seed)")
     p.add_argument("--skip-demcal", action="store_true", help="LIGGGHTS side only")
     p.add_argument("--skip-liggghts", action="store_true", help="demcal side only")
-    p.add_argument("--keep", default=None, help="keep the LIGGGHTS deck, STL, dump and log here")
+    p.add_argument("--keep", default=None, help="keep the LIGGGHTS deck, STL, dump and log here (seed_K/ per seed)")
+    p.add_argument("--out", default=None, help="also write the JSON here, rewritten after every run")
     p.add_argument("--rolling-friction", type=float, default=None,
                    help="override mu_r of both pairs (the demcal value), e.g. 0 to compare sliding friction only")
     p.add_argument("--rolling-model", choices=("cdt", "A"), default="cdt",
@@ -276,27 +349,53 @@ def main(argv=None) -> int:
                    help="cdt with demcal's cap against reversing the relative spin within a step (the engine's "
                         "default; off here, as in LIGGGHTS)")
     args = p.parse_args(argv)
+    seeds = args.seeds if args.seeds is not None else [args.seed]
+    if any(k < 0 for k in seeds) or len(set(seeds)) != len(seeds):
+        p.error(f"--seeds {seeds}: use distinct seeds >= 0")
     if args.rolling_friction is not None:
         BEAD_BEAD["rolling_friction"] = BEAD_PVC["rolling_friction"] = args.rolling_friction
-    workdir = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="repose_liggghts_"))
-    workdir.mkdir(parents=True, exist_ok=True)
     out = {"benchmark": "glass-bead cylinder-lifting repose test, demcal vs LIGGGHTS",
-           "n_spheres": args.n_spheres, "rolling_model": args.rolling_model, "bead_bead": dict(BEAD_BEAD), "bead_pvc": dict(BEAD_PVC),
-           "liggghts": None, "demcal": None}
-    try:
+           "n_spheres": args.n_spheres, "rolling_model": args.rolling_model, "rolling_reversal_cap": args.rolling_cap,
+           "bead_bead": dict(BEAD_BEAD), "bead_pvc": dict(BEAD_PVC), "seeds": seeds, "runs": [], "summary": None}
+
+    def save() -> None:
+        out["summary"] = summarise(out["runs"])
+        if args.out:
+            Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+            Path(args.out).write_text(json.dumps(out, indent=2, default=float))
+
+    for k in seeds:
+        run = {"seed": k, "liggghts": None, "demcal": None}
+        out["runs"].append(run)
         if not args.skip_liggghts:
-            out["liggghts"] = run_liggghts(args.n_spheres, workdir, args.rolling_model)
-            print(f"# LIGGGHTS angle {out['liggghts']['angle_deg']} deg", file=sys.stderr)
+            keep = Path(args.keep) / f"seed_{k}" if args.keep else None
+            workdir = keep if keep else Path(tempfile.mkdtemp(prefix=f"repose_liggghts_{k}_"))
+            workdir.mkdir(parents=True, exist_ok=True)
+            try:
+                run["liggghts"] = run_liggghts(args.n_spheres, workdir, args.rolling_model, k)
+            except Exception as exc:  # keep the other seeds going; the error goes into the JSON
+                run["liggghts"] = {"engine": "LIGGGHTS", "seed": k, "angle_deg": None, "error": f"{type(exc).__name__}: {exc}"}
+            finally:
+                if not keep:
+                    shutil.rmtree(workdir, ignore_errors=True)
+            print(f"# seed {k}: LIGGGHTS angle {run['liggghts']['angle_deg']} deg "
+                  f"({run['liggghts'].get('wall_time_s', 0):.0f} s) {run['liggghts'].get('error', '')}",
+                  file=sys.stderr, flush=True)
+            save()
         if not args.skip_demcal:
-            out["demcal"] = run_demcal(args.n_spheres, args.seed, args.rolling_model, args.rolling_cap)
-            print(f"# demcal angle {out['demcal']['angle_deg']:.2f} deg", file=sys.stderr)
-    finally:
-        if not args.keep:
-            shutil.rmtree(workdir, ignore_errors=True)
-    if out["liggghts"] and out["demcal"] and out["liggghts"]["angle_deg"] is not None:
-        diff = out["demcal"]["angle_deg"] - out["liggghts"]["angle_deg"]
-        out["angle_difference_deg"] = diff
-        out["within_2_deg"] = bool(abs(diff) <= 2.0)
+            try:
+                run["demcal"] = run_demcal(args.n_spheres, k, args.rolling_model, args.rolling_cap)
+            except Exception as exc:  # e.g. no pile to measure
+                run["demcal"] = {"engine": "demcal", "seed": k, "angle_deg": None, "error": f"{type(exc).__name__}: {exc}"}
+            print(f"# seed {k}: demcal angle {run['demcal']['angle_deg']} deg "
+                  f"({run['demcal'].get('wall_time_s', 0):.0f} s) {run['demcal'].get('error', '')}",
+                  file=sys.stderr, flush=True)
+        lp, dp = _metrics(run["liggghts"])[0], _metrics(run["demcal"])[0]
+        if lp is not None and dp is not None:
+            run["angle_difference_deg"] = dp - lp
+            run["within_2_deg"] = bool(abs(dp - lp) <= 2.0)
+        save()
+    print_table(out["runs"], out["summary"])
     print(json.dumps(out, indent=2, default=float))
     return 0
 

@@ -143,3 +143,37 @@ def test_rayleigh_step_matches_hand_value():
     expected = math.pi * 0.25e-3 * math.sqrt(851.4 / 3.3e6) / (0.1631 * 0.4 + 0.8766)
     assert rayleigh_time_step(0.25e-3, 851.4, 3.3e6, 0.4) == pytest.approx(expected)
     assert expected == pytest.approx(1.34e-5, rel=0.01)
+
+
+def test_rolling_model_is_a_solver_setting_with_a_named_error():
+    cfg = ReposeConfig()
+    assert (cfg.solver.rolling_model, cfg.solver.rolling_reversal_cap) == ("A", True)  # EDEM type A
+    cfg = load_repose_config(None, {"solver.rolling_model": "cdt", "solver.rolling_reversal_cap": False})
+    assert (cfg.solver.rolling_model, cfg.solver.rolling_reversal_cap) == ("cdt", False)
+    with pytest.raises(DemcalError) as err:
+        load_repose_config(None, {"solver.rolling_model": "B"})
+    assert err.value.field == "solver.rolling_model"
+    assert str(err.value).startswith("solver.rolling_model") and "'cdt'" in str(err.value)
+
+
+def test_rolling_settings_reach_the_rig_simulation(monkeypatch):
+    """The rig passes solver.rolling_model / rolling_reversal_cap to Simulation (no stepping)."""
+    pytest.importorskip("warp")
+    import demcal.dem as dem
+    from demcal.rigs.repose import _Run
+
+    seen = {}
+
+    class _Stop(Exception):
+        pass
+
+    def fake_simulation(model, **kwargs):
+        seen.update(kwargs)
+        raise _Stop
+
+    monkeypatch.setattr(dem, "Simulation", fake_simulation)
+    cfg = load_repose_config("repose-tiny", {"solver.rolling_model": "cdt", "solver.rolling_reversal_cap": False,
+                                             "output.pictures": False, "output.vtu": False})
+    with pytest.raises(_Stop):
+        _Run(cfg, seed=0, out_dir=None, progress=None).build()
+    assert seen["rolling_model"] == "cdt" and seen["rolling_reversal_cap"] is False

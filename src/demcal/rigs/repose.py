@@ -309,7 +309,9 @@ class _Run:
         b.set_domain((-half - margin, -half - margin, -margin), (half + margin, half + margin, top))
         model = b.finalize(device=cfg.solver.device)
         dt = cfg.solver.dt if cfg.solver.dt is not None else default_time_step(cfg, self.species)
-        self.sim = Simulation(model, dt=dt, rayleigh_fraction=cfg.solver.rayleigh_fraction, seed=self.seed)
+        self.sim = Simulation(model, dt=dt, rayleigh_fraction=cfg.solver.rayleigh_fraction, seed=self.seed,
+                              rolling_model=cfg.solver.rolling_model,
+                              rolling_reversal_cap=cfg.solver.rolling_reversal_cap)
         self.total_estimate = self._estimate_total()
 
     def _estimate_total(self) -> float:

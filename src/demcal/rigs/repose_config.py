@@ -252,6 +252,13 @@ class SolverConfig(_Section):
     device: str = "cpu"
     # Contact detection runs on an axis-aligned box around plate and factory.
     domain_margin_mm: float = Field(20.0, ge=0)
+    # Rolling friction law (demcal.dem.Simulation): "A" = EDEM type A (torque against each
+    # sphere's own spin, lever R_i); "cdt" = LIGGGHTS 3.8 rolling_friction cdt (against the
+    # pair's relative spin, lever R*); "C" = type C (elastic-plastic spring-dashpot); "none".
+    rolling_model: Literal["A", "cdt", "C", "none"] = "A"
+    # cdt only: cap the torque so it cannot reverse the pair's relative spin within a step
+    # (LIGGGHTS has no such cap; False reproduces it).
+    rolling_reversal_cap: bool = True
 
 
 class MeasureConfig(_Section):
