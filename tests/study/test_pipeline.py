@@ -241,3 +241,27 @@ def test_failed_runs_that_leave_the_quadratic_inestimable_fall_back_to_a_smaller
     assert box["analysis"]["model"] == "linear"
     assert any("fitted the linear model instead" in m for m in messages)
     assert len(result.calibrated) == 6
+
+
+def test_one_significant_factor_is_topped_up_to_min_significant_and_the_study_finishes(tmp_path):
+    """Only X3 matters (the coarse quick model's case): screening finds it alone, the next largest
+    contribution is added (min_significant = 2, reason recorded) and a face-centred CCD follows;
+    with min_significant = 3 the paper's Box-Behnken design follows instead."""
+    from demcal.study.config import parse_study_config
+    from demcal.study.study import run_study
+
+    planted = {**PLANTED, "linear": {"tea_tea_rolling_friction": 6.0},
+               "interactions": {}, "quadratic": {}, "noise_sd": 0.5, "intercept": 40.0}
+    for minimum, design, n_box in ((2, "central_composite_face", 13), (3, "box_behnken", 17)):
+        cfg = parse_study_config(study_dict(runner_options=planted, screening={"min_significant": minimum}))
+        result = run_study(cfg, tmp_path / f"s{minimum}", inline=True, report=False)
+        with StudyStore(tmp_path / f"s{minimum}") as store:
+            screening = store.stage("screening")
+            box = store.stage("box_behnken")
+            counts = store.counts()
+        decision = next(d for d in screening["decisions"] if d["what"] == "significant factors")
+        assert "tea_tea_rolling_friction (p = " in decision["reason"]
+        assert f"min_significant = {minimum}" in decision["reason"]
+        assert len(result.significant) == minimum and "tea_tea_rolling_friction" in result.significant
+        assert box["design"] == design and counts["box_behnken"] == {"finished": n_box}
+        assert result.verification["values_deg"] and len(result.calibrated) == 6

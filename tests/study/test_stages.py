@@ -45,6 +45,14 @@ def test_paper_table6_selection():
     chosen, d = select_significant(table6, selection="alpha", alpha=0.001, top_k=3, max_significant=None,
                                    fallback_top_k=2, override=None)
     assert chosen == ["X2", "X3"] and "fell back" in d.reason
+    # one factor below alpha (X2 at alpha 0.002): the next largest contributions fill up to the minimum
+    chosen, d = select_significant(table6, selection="alpha", alpha=0.002, top_k=3, max_significant=None,
+                                   fallback_top_k=3, override=None, min_significant=3)
+    assert chosen == ["X2", "X3", "X5"]
+    assert "X3 (31.3 %, p = 0.0035), X5 (8.2 %, p = 0.0454)" in d.reason and "min_significant = 3" in d.reason
+    chosen, d = select_significant(table6, selection="alpha", alpha=0.002, top_k=3, max_significant=None,
+                                   fallback_top_k=3, override=None, min_significant=2)
+    assert chosen == ["X2", "X3"]
     chosen, d = select_significant(table6, selection="alpha", alpha=0.05, top_k=3, max_significant=None,
                                    fallback_top_k=3, override=["X6", "X2"])
     assert chosen == ["X2", "X6"] and d.overridden

@@ -108,9 +108,10 @@ class ScreeningConfig(_Strict):
     runs: int = Field(default=12, ge=4)
     selection: Literal["alpha", "top_k"] = "alpha"
     alpha: float = Field(default=0.05, gt=0, lt=1)
-    top_k: int = Field(default=3, ge=1)
-    max_significant: int | None = Field(default=None, ge=1)
-    fallback_top_k: int = Field(default=3, ge=1)
+    top_k: int = Field(default=3, ge=2)  # a response-surface design needs >= 2 factors
+    max_significant: int | None = Field(default=None, ge=2)
+    min_significant: int = Field(default=2, ge=2)  # 2: a face-centred CCD; 3: the paper's Box-Behnken
+    fallback_top_k: int = Field(default=3, ge=2)
     significant: list[str] | None = None  # override: take these factors, skip the selection rule
 
 
@@ -341,6 +342,16 @@ def _check_semantics(cfg: StudyConfig) -> None:
     for key in cfg.screening.significant or []:
         if key not in names:
             raise DemcalError(f"'{key}' is not a study factor; use one of: {', '.join(cfg.factor_names)}", field="screening.significant")
+    if cfg.screening.significant is not None and len(set(cfg.screening.significant)) < 2:
+        raise DemcalError("needs at least 2 factors (a response-surface design in one factor is not supported); "
+                          "list two or more", field="screening.significant")
+    sc = cfg.screening
+    if sc.min_significant > len(cfg.factors):
+        raise DemcalError(f"{sc.min_significant} is more than the {len(cfg.factors)} factors; lower it",
+                          field="screening.min_significant")
+    if sc.max_significant is not None and sc.max_significant < sc.min_significant:
+        raise DemcalError(f"max_significant = {sc.max_significant} is below min_significant = {sc.min_significant}; "
+                          "raise it or lower min_significant", field="screening.max_significant")
     for name, material in cfg.materials.items():
         field = f"materials.{name}"
         if material.lab_result is not None:

@@ -57,10 +57,12 @@ class FactorEffect:
 
 def select_significant(effects: list[FactorEffect], *, selection: str, alpha: float, top_k: int,
                        max_significant: int | None, fallback_top_k: int,
-                       override: list[str] | None) -> tuple[list[str], Decision]:
+                       override: list[str] | None, min_significant: int = 1) -> tuple[list[str], Decision]:
     """Significant factors from a screening: p < alpha (ranked by contribution), or the top k.
 
     No factor below alpha -> the `fallback_top_k` largest contributions, with the reason recorded.
+    Fewer than `min_significant` below alpha -> the next largest contributions are added up to it
+    (a response-surface design needs 2 factors, a Box-Behnken design 3).
     """
     ranked = sorted(effects, key=lambda e: (-e.contribution_pct, e.name))
     if override:
@@ -78,6 +80,12 @@ def select_significant(effects: list[FactorEffect], *, selection: str, alpha: fl
                   f"{len(chosen)} largest contributions (screening.fallback_top_k = {fallback_top_k})")
         return chosen, Decision("significant factors", chosen, reason)
     reason = f"p < {alpha}: " + ", ".join(f"{e.name} (p = {e.p:.3g})" for e in ranked if e.p < alpha)
+    if len(chosen) < min_significant:
+        added = [e for e in ranked if e.name not in chosen][: min_significant - len(chosen)]
+        chosen += [e.name for e in added]
+        reason += ("; added the next largest contributions " + ", ".join(
+            f"{e.name} ({e.contribution_pct:.1f} %, p = {e.p:.3g})" for e in added)
+            + f" to reach screening.min_significant = {min_significant} (the response-surface design needs them)")
     if max_significant is not None and len(chosen) > max_significant:
         dropped = chosen[max_significant:]
         chosen = chosen[:max_significant]

@@ -392,7 +392,7 @@ class Study:
         significant, decision = select_significant(
             effects, selection=cfg.screening.selection, alpha=cfg.screening.alpha, top_k=cfg.screening.top_k,
             max_significant=cfg.screening.max_significant, fallback_top_k=cfg.screening.fallback_top_k,
-            override=cfg.screening.significant)
+            override=cfg.screening.significant, min_significant=cfg.screening.min_significant)
         significant = [n for n in cfg.factor_names if n in significant]  # table order; the ranking is in the reason
         self.log(f"screening: significant {', '.join(significant)} -- {decision.reason}")
         coded_by_point = {i + 1: {factors[n].label: float(design.coded[i, j]) for j, n in enumerate(factors)}
