@@ -87,7 +87,7 @@ def _hold_kernel():
     def hold(index: wp.array(dtype=wp.int32), gravity: wp.vec3, dt: float, velocity: wp.array(dtype=wp.vec3),
              angular_velocity: wp.array(dtype=wp.vec3)):
         k = wp.tid()
-        velocity[index[k]] = -gravity * dt
+        velocity[index[k]] = wp.vec3(0.0)  # zero inverse mass: the integrator keeps it at rest
         angular_velocity[index[k]] = wp.vec3(0.0)
 
     return hold
@@ -123,7 +123,7 @@ def hang_sag(sphere_radius: float, dt: float, duration: float, template_name: st
     g = np.asarray(sim.model.gravity)
     original = bonds_module.accumulate_bond_forces
 
-    def with_hold(s):  # ... with the integrator's gravity kick pre-cancelled (v = -g dt)
+    def with_hold(s):  # ... held at rest right before each integration
         original(s)
         wp.launch(_hold, dim=len(stem), device=s.device,
                   inputs=[idx, wp.vec3(*g), float(s.dt), s.state.velocity, s.state.angular_velocity])

@@ -202,35 +202,41 @@ def test_chain_twist_matches_analytic_torsion():
 
 # ---------------------------------------------------------------------------------------------- objectivity
 @wp.kernel
-def _rigid_motion(body: wp.array(dtype=wp.vec3), centre: wp.vec3, axis: wp.vec3, omega: float, c: float,
-                  s: float, position: wp.array(dtype=wp.vec3), velocity: wp.array(dtype=wp.vec3),
-                  angular_velocity: wp.array(dtype=wp.vec3)):
+def _rigid_motion(body: wp.array(dtype=wp.vec3d), centre: wp.vec3d, axis: wp.vec3d, omega: wp.float64,
+                  c: wp.float64, s: wp.float64, position: wp.array(dtype=wp.vec3), velocity: wp.array(dtype=wp.vec3),
+                  angular_velocity: wp.array(dtype=wp.vec3), position64: wp.array(dtype=wp.vec3d),
+                  velocity64: wp.array(dtype=wp.vec3d), angular_velocity64: wp.array(dtype=wp.vec3d)):
     i = wp.tid()
     p = body[i]
-    # Rodrigues rotation of the body-frame point by angle theta about the unit axis
-    rp = p * c + wp.cross(axis, p) * s + axis * (wp.dot(axis, p) * (1.0 - c))
-    position[i] = centre + rp
+    # Rodrigues rotation of the body-frame point by angle theta about the unit axis (in float64)
+    rp = p * c + wp.cross(axis, p) * s + axis * (wp.dot(axis, p) * (wp.float64(1.0) - c))
     w = axis * omega
-    velocity[i] = wp.cross(w, rp)
-    angular_velocity[i] = w
+    # the engine's state: the float64 kinematics and their float32 roundings (what the integrator writes)
+    position64[i] = centre + rp
+    velocity64[i] = wp.cross(w, rp)
+    angular_velocity64[i] = w
+    position[i] = wp.vec3(position64[i])
+    velocity[i] = wp.vec3(velocity64[i])
+    angular_velocity[i] = wp.vec3(w)
 
 
 def _spin_kinematically_from(sim, omega, axis, start_step, n_steps):
     """Impose an exact rigid rotation (angle omega t about axis, t from step 0) and run the bond kernel."""
     st, n = sim.state, sim.state.n_used
+    assert st.kinematics64  # a bonded model carries float64 kinematics
     if "rigid_body_frame" not in st.extra:
-        pos = st.position.numpy()[:n].astype(np.float64)
+        pos = st.position64.numpy()[:n]
         centre = pos.mean(axis=0)
-        st.extra["rigid_body_frame"] = (wp.array((pos - centre).astype(np.float32), dtype=wp.vec3,
-                                                 device=sim.device), centre)
+        st.extra["rigid_body_frame"] = (wp.array(pos - centre, dtype=wp.vec3d, device=sim.device), centre)
     body, centre = st.extra["rigid_body_frame"]
     axis = np.asarray(axis, float) / np.linalg.norm(axis)
     theta = 0.0
     for k in range(start_step, start_step + n_steps):
         theta = omega * (k + 1) * sim.dt
         wp.launch(_rigid_motion, dim=n, device=sim.device,
-                  inputs=[body, wp.vec3(*centre), wp.vec3(*axis), float(omega), float(math.cos(theta)),
-                          float(math.sin(theta)), st.position, st.velocity, st.angular_velocity])
+                  inputs=[body, wp.vec3d(*centre), wp.vec3d(*axis), float(omega), float(math.cos(theta)),
+                          float(math.sin(theta)), st.position, st.velocity, st.angular_velocity,
+                          st.position64, st.velocity64, st.angular_velocity64])
         st.force.zero_()
         st.torque.zero_()
         accumulate_bond_forces(sim)
@@ -261,21 +267,22 @@ def template_sim(template, dt=None, gravity=(0.0, 0.0, 0.0), position=(0.0, 0.0,
 
 @pytest.mark.slow
 def test_rigidly_spinning_leaf_stores_no_bond_force():
-    """A free leaf in exact rigid rotation (6.4 turns about a tilted axis) must store no bond force.
+    """A free leaf in exact rigid rotation (6.4 turns about a tilted axis) must store no bond force:
+    below 1e-6 of the bending test's largest force over 1e5 steps (the issue's criterion).
 
-    Measured against two scales: the float32 resolution of the velocities the kernel differences
-    (k eps32 |v|max dt sqrt(steps), a random walk), which it must stay within; and the bending test's
-    tip load, which the issue asks to stay 1e-6 below -- not reachable in float32 state (printed).
+    The bond kernel takes its relative motion from the float64 kinematics a bonded model carries;
+    the float32 state alone would leave a random walk at its resolution (k eps32 |v| dt sqrt(N),
+    7e-3 of the bending force here), so that scale is printed beside the result.
     """
     from demcal.particles import load_builtin_template
 
     leaf = load_builtin_template("one_bud_two_leaves", 1.0e-3)
     sim = template_sim(leaf, dt=1e-5)
     omega = 40.0  # rad/s about a tilted axis; 1e5 steps of 1e-5 s = 1 s = 40 rad = 6.4 turns
-    budget_s, n_done, chunk = 60.0, 0, 5000
+    budget_s, n_done, chunk = 90.0, 0, 5000
     t0 = time.perf_counter()
     worst = 0.0
-    # run 1e5 steps or as many as fit in ~60 s on this machine
+    # run 1e5 steps or as many as fit in ~90 s on this machine
     while n_done < 100_000 and time.perf_counter() - t0 < budget_s:
         # continue the same rigid rotation from where it is
         _spin_kinematically_from(sim, omega, (1.0, 2.0, 3.0), n_done, chunk)
@@ -284,18 +291,19 @@ def test_rigidly_spinning_leaf_stores_no_bond_force():
         nb = st.n_bonds_used
         f = max(np.abs(st.bond_normal_force.numpy()[:nb]).max(), np.abs(st.bond_shear_force.numpy()[:nb]).max())
         worst = max(worst, float(f))
-    print(f"objectivity: {n_done} steps, rotation {omega * n_done * sim.dt:.1f} rad, max bond force "
-          f"{worst:.3g} N = {worst / BEND_TIP_FORCE:.3g} of the bending test's largest force")
-    assert n_done >= 20_000
     st = sim.state
     nb = st.n_bonds_used
     k_n = float(st.bond_normal_stiffness.numpy()[0]) * math.pi * float(st.bond_radius.numpy()[0]) ** 2
     rho = np.linalg.norm(st.extra["rigid_body_frame"][0].numpy(), axis=1).max()
-    noise = k_n * float(np.finfo(np.float32).eps) * omega * rho * sim.dt * math.sqrt(n_done)
-    print(f"objectivity: float32 noise scale {noise:.3g} N, measured/noise {worst / noise:.2f}")
-    assert worst < 10 * noise
+    noise32 = k_n * float(np.finfo(np.float32).eps) * omega * rho * sim.dt * math.sqrt(n_done)
+    print(f"objectivity: {n_done} steps, rotation {omega * n_done * sim.dt:.1f} rad, max bond force "
+          f"{worst:.3g} N = {worst / BEND_TIP_FORCE:.3g} of the bending test's largest force "
+          f"({BEND_TIP_FORCE:.3g} N); float32 kinematics would give ~{noise32:.3g} N "
+          f"= {noise32 / BEND_TIP_FORCE:.3g}")
+    assert n_done >= 20_000
+    assert worst < 1e-6 * BEND_TIP_FORCE
     # without the rotation terms (w x c) in the relative velocity, the forces would grow like
-    # k_t omega L_seg t ~ 1e2 N here: the check above fails by ten orders of magnitude
+    # k_t omega L_seg t ~ 1e2 N here: the check above fails by sixteen orders of magnitude
     assert np.all(st.bond_active.numpy()[:nb] == 1)
 
 
@@ -305,16 +313,16 @@ def _hold_kernel(index: wp.array(dtype=wp.int32), gravity: wp.vec3, dt: float,
                  velocity: wp.array(dtype=wp.vec3), angular_velocity: wp.array(dtype=wp.vec3)):
     k = wp.tid()
     i = index[k]
-    # a kinematic sphere (zero inverse mass) still gets v += g dt from the integrator: pre-cancel it
-    velocity[i] = -gravity * dt
+    # a kinematic sphere (zero inverse mass) keeps its velocity and gets no gravity: hold it at rest
+    velocity[i] = wp.vec3(0.0)
     angular_velocity[i] = wp.vec3(0.0)
 
 
 def hold_spheres(monkeypatch, sim, indices):
-    """Clamp spheres in place (test boundary condition): zero inverse mass/inertia, gravity cancelled.
+    """Clamp spheres in place (test boundary condition): zero inverse mass/inertia and zero velocity.
 
-    Wraps the engine's bond hook so that right before each integration the held spheres get the
-    velocity that the integrator's gravity kick brings to exactly zero.
+    Wraps the engine's bond hook so that right before each integration the held spheres are set
+    at rest (the integrator leaves a zero-inverse-mass sphere's velocity as it is).
     """
     import demcal.dem.bonds as bonds_module
 

@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import warp as wp
 
+from demcal.dem.contact import synced64
 from demcal.errors import DemcalError
 
 PI = 3.141592653589793
@@ -96,6 +97,10 @@ def parallel_bond_forces(
     damping_ratio: float,
     force: wp.array(dtype=wp.vec3),
     torque: wp.array(dtype=wp.vec3),
+    kinematics64: int,
+    position64: wp.array(dtype=wp.vec3d),
+    velocity64: wp.array(dtype=wp.vec3d),
+    angular_velocity64: wp.array(dtype=wp.vec3d),
 ):
     b = wp.tid()
     if bond_active[b] == 0:
@@ -106,24 +111,39 @@ def parallel_bond_forces(
         # a sphere left the domain: its bonds go with it
         bond_active[b] = 0
         return
-    xi = position[i]
-    xj = position[j]
-    d = xj - xi
-    dist = wp.length(d)
-    if dist <= 0.0:
+    # the bond's kinematics in float64 (from the float64 state when the model carries it)
+    xi = wp.vec3d(position[i])
+    xj = wp.vec3d(position[j])
+    ui = wp.vec3d(velocity[i])
+    uj = wp.vec3d(velocity[j])
+    wi64 = wp.vec3d(angular_velocity[i])
+    wj64 = wp.vec3d(angular_velocity[j])
+    if kinematics64 != 0:
+        xi = synced64(position[i], position64[i])
+        xj = synced64(position[j], position64[j])
+        ui = synced64(velocity[i], velocity64[i])
+        uj = synced64(velocity[j], velocity64[j])
+        wi64 = synced64(angular_velocity[i], angular_velocity64[i])
+        wj64 = synced64(angular_velocity[j], angular_velocity64[j])
+    d64 = xj - xi
+    dist64 = wp.length(d64)
+    if dist64 <= wp.float64(0.0):
         return
-    n = d / dist
+    n64 = d64 / dist64
     ri = radius[i]
     rj = radius[j]
     # contact point on the line of centres, midway through the gap/overlap
-    ci = n * (ri + 0.5 * (dist - ri - rj))
-    cj = ci - d
-    wi = angular_velocity[i]
-    wj = angular_velocity[j]
-    v_rel = (velocity[i] + wp.cross(wi, ci)) - (velocity[j] + wp.cross(wj, cj))
+    ci64 = n64 * (wp.float64(ri) + wp.float64(0.5) * (dist64 - wp.float64(ri) - wp.float64(rj)))
+    cj64 = ci64 - d64
+    v_rel = wp.vec3((ui + wp.cross(wi64, ci64)) - (uj + wp.cross(wj64, cj64)))
+    w_rel = wp.vec3(wi64 - wj64)
+    n = wp.vec3(n64)
+    ci = wp.vec3(ci64)
+    cj = wp.vec3(cj64)
+    wi = wp.vec3(wi64)
+    wj = wp.vec3(wj64)
     vn = n * wp.dot(v_rel, n)
     vt = v_rel - vn
-    w_rel = wi - wj
     wn = n * wp.dot(w_rel, n)
     wt = w_rel - wn
 
@@ -275,7 +295,8 @@ def accumulate_bond_forces(sim) -> None:
         st.bond_bend_moment, st.bond_normal_stiffness, st.bond_shear_stiffness,
         st.bond_critical_normal_stress, st.bond_critical_shear_stress, st.bond_radius,
         st.position, st.velocity, st.angular_velocity, st.radius, st.active, st.inv_mass, st.inv_inertia,
-        float(sim.dt), bond_damping_ratio(sim), st.force, st.torque])
+        float(sim.dt), bond_damping_ratio(sim), st.force, st.torque, int(st.kinematics64), st.position64,
+        st.velocity64, st.angular_velocity64])
     alpha = local_damping_coefficient(sim)
     if alpha > 0.0:
         wp.launch(local_damping, dim=int(st.n_used), device=sim.device, inputs=[

@@ -477,6 +477,58 @@ def clear_forces(force: wp.array(dtype=wp.vec3), torque: wp.array(dtype=wp.vec3)
             wall_force[w] = wp.vec3(0.0)
 
 
+@wp.func
+def leave_domain_or_flag_rebuild(i: int, x: wp.vec3, active: wp.array(dtype=wp.int32),
+                                 reference_position: wp.array(dtype=wp.vec3), domain_lower: wp.vec3,
+                                 domain_upper: wp.vec3, rebuild_threshold_sq: wp.array(dtype=wp.float32),
+                                 rebuild_flag: wp.array(dtype=wp.int32), removed_count: wp.array(dtype=wp.int32)):
+    # a sphere outside the domain is removed; one that moved past the Verlet threshold asks for a rebuild
+    if (x[0] < domain_lower[0] or x[1] < domain_lower[1] or x[2] < domain_lower[2] or x[0] > domain_upper[0]
+            or x[1] > domain_upper[1] or x[2] > domain_upper[2]):
+        active[i] = 0
+        wp.atomic_add(removed_count, 0, 1)
+        rebuild_flag[0] = 1
+    elif wp.length_sq(x - reference_position[i]) > rebuild_threshold_sq[0]:
+        rebuild_flag[0] = 1
+
+
+@wp.func
+def synced64(a32: wp.vec3, a64: wp.vec3d):
+    """The float64 copy, unless the float32 value was written from outside (it no longer rounds to it)."""
+    r = wp.vec3(a64)
+    if r[0] == a32[0] and r[1] == a32[1] and r[2] == a32[2]:
+        return a64
+    return wp.vec3d(a32)
+
+
+@wp.func
+def integrate64(i: int, position: wp.array(dtype=wp.vec3), velocity: wp.array(dtype=wp.vec3),
+                angular_velocity: wp.array(dtype=wp.vec3), position64: wp.array(dtype=wp.vec3d),
+                velocity64: wp.array(dtype=wp.vec3d), angular_velocity64: wp.array(dtype=wp.vec3d),
+                force: wp.vec3, torque: wp.vec3, m_roll: wp.float32, inv_m: wp.float32, inv_i: wp.float32,
+                gravity: wp.vec3, dt: wp.float32, track_energy: int, energy: wp.array(dtype=wp.float64)):
+    # the same step as below in float64 state: v += dt a, w += dt T / I, x += dt v (increments in float32)
+    v = synced64(velocity[i], velocity64[i])
+    if inv_m > wp.float32(0.0):
+        v = v + wp.vec3d(dt * (force * inv_m + gravity))
+    w = synced64(angular_velocity[i], angular_velocity64[i]) + wp.vec3d(dt * torque * inv_i)
+    if m_roll > wp.float32(0.0) and inv_i > wp.float32(0.0):
+        wn = wp.length(w)
+        if wn > wp.float64(0.0):
+            dw = wp.min(wp.float64(dt * m_roll * inv_i), wn)
+            w_new = w * ((wn - dw) / wn)
+            if track_energy != 0:
+                energy[4 * i + 3] = energy[4 * i + 3] + wp.float64(0.5) * (wn * wn - wp.length_sq(w_new)) / wp.float64(inv_i)
+            w = w_new
+    x = synced64(position[i], position64[i]) + wp.float64(dt) * v
+    velocity64[i] = v
+    angular_velocity64[i] = w
+    position64[i] = x
+    velocity[i] = wp.vec3(v)
+    angular_velocity[i] = wp.vec3(w)
+    position[i] = wp.vec3(x)
+
+
 @wp.kernel
 def integrate(
     position: wp.array(dtype=wp.vec3), velocity: wp.array(dtype=wp.vec3),
@@ -487,10 +539,18 @@ def integrate(
     gravity: wp.vec3, dt: wp.float32, domain_lower: wp.vec3, domain_upper: wp.vec3,
     rebuild_threshold_sq: wp.array(dtype=wp.float32), track_energy: int,
     rebuild_flag: wp.array(dtype=wp.int32), removed_count: wp.array(dtype=wp.int32),
-    energy: wp.array(dtype=wp.float64),
+    energy: wp.array(dtype=wp.float64), kinematics64: int, position64: wp.array(dtype=wp.vec3d),
+    velocity64: wp.array(dtype=wp.vec3d), angular_velocity64: wp.array(dtype=wp.vec3d),
 ):
     i = wp.tid()
     if active[i] == 0:
+        return
+    if kinematics64 != 0:
+        integrate64(i, position, velocity, angular_velocity, position64, velocity64, angular_velocity64,
+                    force[i], torque[i], rolling_torque[i], inv_mass[i], inv_inertia[i], gravity, dt, track_energy,
+                    energy)
+        leave_domain_or_flag_rebuild(i, position[i], active, reference_position, domain_lower, domain_upper,
+                                     rebuild_threshold_sq, rebuild_flag, removed_count)
         return
     # symplectic Euler (leapfrog): v(n+1/2) = v(n-1/2) + dt a(n); x(n+1) = x(n) + dt v(n+1/2)
     # inverse mass 0 = kinematic (fixed, or moving at its set velocity): no force, no gravity
@@ -514,14 +574,8 @@ def integrate(
     velocity[i] = v
     angular_velocity[i] = w
     position[i] = x
-    if (x[0] < domain_lower[0] or x[1] < domain_lower[1] or x[2] < domain_lower[2] or x[0] > domain_upper[0]
-            or x[1] > domain_upper[1] or x[2] > domain_upper[2]):
-        active[i] = 0
-        wp.atomic_add(removed_count, 0, 1)
-        rebuild_flag[0] = 1
-        return
-    if wp.length_sq(x - reference_position[i]) > rebuild_threshold_sq[0]:
-        rebuild_flag[0] = 1
+    leave_domain_or_flag_rebuild(i, x, active, reference_position, domain_lower, domain_upper, rebuild_threshold_sq,
+                                 rebuild_flag, removed_count)
 
 
 @wp.kernel

@@ -266,7 +266,8 @@ class Simulation:
             st.position, st.velocity, st.angular_velocity, st.force, st.torque, self.rolling_torque,
             st.inv_mass, st.inv_inertia, st.active, self.reference_position, wp.vec3(*m.gravity),
             float(self.dt), wp.vec3(*lo), wp.vec3(*hi), self.threshold_sq, int(self.track_energy),
-            self.rebuild_flag, self.removed_count, self.energy], **rec)
+            self.rebuild_flag, self.removed_count, self.energy, int(st.kinematics64), st.position64, st.velocity64,
+            st.angular_velocity64], **rec)
         walls = None
         if m.n_walls:
             walls = wp.launch(contact.advance_walls, dim=m.n_walls, inputs=[

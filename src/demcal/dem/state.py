@@ -23,6 +23,14 @@ name                          dtype                meaning
 ``active``                    wp.int32             1 active, 0 free/removed slot
 ============================  ===================  ==========================================
 
+Models with bonds (``model.bond_capacity > 0``) also carry a float64 copy of the kinematics,
+``position64``, ``velocity64``, ``angular_velocity64`` (wp.vec3d, length ``capacity``; length 1
+otherwise): the integrator advances them in float64 and rounds them into the float32 arrays,
+and the bond kernel takes its relative motion from them, so a rigidly moving leaf stores bond
+forces at float64 rounding (float32 velocities alone leave a random walk ~1e-7 |v| per step).
+A float32 value written from outside (insertion, a prescribed velocity) differs from the
+rounded float64 copy and is adopted by both kernels (``synced64`` in ``demcal.dem.contact``).
+
 Bond arrays (length ``model.bond_capacity``; slots >= ``sim.n_bonds_used`` are unused). The
 parallel-bond kernel ``demcal.dem.bonds.accumulate_bond_forces(sim)`` is called once per step
 after the force reset and the contact forces, before integration; it may READ ``position``,
@@ -380,6 +388,10 @@ class State:
     bond_critical_shear_stress: wp.array
     bond_radius: wp.array
     bond_length: wp.array
+    position64: wp.array = None
+    velocity64: wp.array = None
+    angular_velocity64: wp.array = None
+    kinematics64: bool = False  # float64 kinematics carried (models with bonds)
     n_used: int = 0
     n_bonds_used: int = 0
     extra: dict = field(default_factory=dict)
@@ -398,6 +410,11 @@ class State:
                  bond_bend_moment=z3(bcap), bond_normal_stiffness=zf(bcap), bond_shear_stiffness=zf(bcap),
                  bond_critical_normal_stress=zf(bcap), bond_critical_shear_stress=zf(bcap),
                  bond_radius=zf(bcap), bond_length=zf(bcap))
+        # float64 kinematics for bonded models (see the module docstring); a dummy slot otherwise
+        st.kinematics64 = model.bond_capacity > 0
+        cap64 = cap if st.kinematics64 else 1
+        st.position64, st.velocity64, st.angular_velocity64 = (wp.zeros(cap64, dtype=wp.vec3d, device=d)
+                                                               for _ in range(3))
         blk = model.initial
         if len(blk.radii):
             st.write_spheres(model, 0, blk)
@@ -423,6 +440,10 @@ class State:
         put(self.position, blk.positions)
         put(self.velocity, blk.velocities)
         put(self.angular_velocity, blk.angular_velocities)
+        if self.kinematics64:
+            put(self.position64, blk.positions, np.float64)
+            put(self.velocity64, blk.velocities, np.float64)
+            put(self.angular_velocity64, blk.angular_velocities, np.float64)
         put(self.radius, blk.radii)
         put(self.mass, mass)
         put(self.inv_mass, 1.0 / mass)
