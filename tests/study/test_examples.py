@@ -18,13 +18,26 @@ def test_default_study_is_the_examples_file():
     assert packaged.read_text() == (ROOT / "examples" / "tea-quick.toml").read_text()
 
 
+TABLE2 = {"tea_tea_restitution": (0.01, 0.09), "tea_tea_static_friction": (0.8, 1.0),
+          "tea_tea_rolling_friction": (0.01, 0.2), "tea_pvc_restitution": (0.01, 0.2),
+          "tea_pvc_static_friction": (0.6, 0.8), "tea_pvc_rolling_friction": (0.01, 0.05)}
+
+
 @pytest.mark.parametrize("name", ["tea-quick.toml", "tea-paper.toml"])
 def test_examples_parse_with_the_papers_factors(name):
     cfg = load_study_config(ROOT / "examples" / name)
     ranges = {f.name: (f.low, f.high) for f in cfg.factors}
-    assert ranges == {"tea_tea_restitution": (0.01, 0.09), "tea_tea_static_friction": (0.8, 1.0),
-                      "tea_tea_rolling_friction": (0.01, 0.2), "tea_pvc_restitution": (0.01, 0.2),
-                      "tea_pvc_static_friction": (0.6, 0.8), "tea_pvc_rolling_friction": (0.01, 0.05)}
+    assert [cfg.factor_code(f.name) for f in cfg.factors] == ["X1", "X2", "X3", "X4", "X5", "X6"]
+    if name == "tea-paper.toml":
+        assert ranges == TABLE2
+    else:
+        # the coarse quick model keeps Table 2's restitutions and tea-PVC rolling friction and moves
+        # the three frictions down so that its ranges bracket the physical angle (docs/study.md)
+        assert {k: ranges[k] for k in ("tea_tea_restitution", "tea_pvc_restitution", "tea_pvc_rolling_friction")} == {
+            k: TABLE2[k] for k in ("tea_tea_restitution", "tea_pvc_restitution", "tea_pvc_rolling_friction")}
+        assert ranges["tea_tea_static_friction"] == (0.3, 0.9) and ranges["tea_tea_rolling_friction"] == (0.005, 0.05)
+        assert ranges["tea_pvc_static_friction"] == (0.3, 0.7)
+        assert cfg.runner_options == {"response": "angle_all_round_deg"}
     assert cfg.target.value_deg == 32.62
     assert (cfg.screening.runs, cfg.steepest_ascent.steps, cfg.box_behnken.center_points, cfg.verification.runs) == (12, 5, 5, 5)
 
