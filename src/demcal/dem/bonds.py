@@ -74,6 +74,17 @@ def _carry_normal(u: wp.vec3, n: wp.vec3):
 
 
 @wp.kernel
+def sync_kinematics64(position: wp.array(dtype=wp.vec3), velocity: wp.array(dtype=wp.vec3),
+                      angular_velocity: wp.array(dtype=wp.vec3), position64: wp.array(dtype=wp.vec3d),
+                      velocity64: wp.array(dtype=wp.vec3d), angular_velocity64: wp.array(dtype=wp.vec3d)):
+    # adopt float32 values written from outside (insertion, prescribed motion) into the float64 state
+    i = wp.tid()
+    position64[i] = synced64(position[i], position64[i])
+    velocity64[i] = synced64(velocity[i], velocity64[i])
+    angular_velocity64[i] = synced64(angular_velocity[i], angular_velocity64[i])
+
+
+@wp.kernel
 def parallel_bond_forces(
     bond_pairs: wp.array2d(dtype=wp.int32),
     bond_active: wp.array(dtype=wp.int32),
@@ -111,20 +122,22 @@ def parallel_bond_forces(
         # a sphere left the domain: its bonds go with it
         bond_active[b] = 0
         return
-    # the bond's kinematics in float64 (from the float64 state when the model carries it)
-    xi = wp.vec3d(position[i])
-    xj = wp.vec3d(position[j])
-    ui = wp.vec3d(velocity[i])
-    uj = wp.vec3d(velocity[j])
-    wi64 = wp.vec3d(angular_velocity[i])
-    wj64 = wp.vec3d(angular_velocity[j])
+    # the bond's kinematics in float64 (the float64 state when the model carries it, synced
+    # with the float32 arrays by sync_kinematics64 just before)
     if kinematics64 != 0:
-        xi = synced64(position[i], position64[i])
-        xj = synced64(position[j], position64[j])
-        ui = synced64(velocity[i], velocity64[i])
-        uj = synced64(velocity[j], velocity64[j])
-        wi64 = synced64(angular_velocity[i], angular_velocity64[i])
-        wj64 = synced64(angular_velocity[j], angular_velocity64[j])
+        xi = position64[i]
+        xj = position64[j]
+        ui = velocity64[i]
+        uj = velocity64[j]
+        wi64 = angular_velocity64[i]
+        wj64 = angular_velocity64[j]
+    else:
+        xi = wp.vec3d(position[i])
+        xj = wp.vec3d(position[j])
+        ui = wp.vec3d(velocity[i])
+        uj = wp.vec3d(velocity[j])
+        wi64 = wp.vec3d(angular_velocity[i])
+        wj64 = wp.vec3d(angular_velocity[j])
     d64 = xj - xi
     dist64 = wp.length(d64)
     if dist64 <= wp.float64(0.0):
@@ -287,6 +300,9 @@ def accumulate_bond_forces(sim) -> None:
     Called by ``Simulation`` once per step after the contact forces and before integration.
     """
     st = sim.state
+    if st.kinematics64 and st.n_used > 0:
+        wp.launch(sync_kinematics64, dim=int(st.n_used), device=sim.device, inputs=[
+            st.position, st.velocity, st.angular_velocity, st.position64, st.velocity64, st.angular_velocity64])
     nb = int(st.n_bonds_used)
     if nb == 0:
         return
