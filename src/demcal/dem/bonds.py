@@ -41,7 +41,6 @@ from __future__ import annotations
 
 import warp as wp
 
-from demcal.dem.contact import synced64
 from demcal.errors import DemcalError
 
 PI = 3.141592653589793
@@ -71,6 +70,15 @@ def _carry_normal(u: wp.vec3, n: wp.vec3):
     if wp.dot(u, n) < 0.0:
         m = -m
     return n * m
+
+
+@wp.func
+def synced64(a32: wp.vec3, a64: wp.vec3d):
+    """The float64 copy, unless the float32 value was written from outside (it no longer rounds to it)."""
+    r = wp.vec3(a64)
+    if r[0] == a32[0] and r[1] == a32[1] and r[2] == a32[2]:
+        return a64
+    return wp.vec3d(a32)
 
 
 @wp.kernel

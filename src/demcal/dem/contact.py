@@ -493,25 +493,17 @@ def leave_domain_or_flag_rebuild(i: int, x: wp.vec3, active: wp.array(dtype=wp.i
 
 
 @wp.func
-def synced64(a32: wp.vec3, a64: wp.vec3d):
-    """The float64 copy, unless the float32 value was written from outside (it no longer rounds to it)."""
-    r = wp.vec3(a64)
-    if r[0] == a32[0] and r[1] == a32[1] and r[2] == a32[2]:
-        return a64
-    return wp.vec3d(a32)
-
-
-@wp.func
 def integrate64(i: int, position: wp.array(dtype=wp.vec3), velocity: wp.array(dtype=wp.vec3),
                 angular_velocity: wp.array(dtype=wp.vec3), position64: wp.array(dtype=wp.vec3d),
                 velocity64: wp.array(dtype=wp.vec3d), angular_velocity64: wp.array(dtype=wp.vec3d),
                 force: wp.vec3, torque: wp.vec3, m_roll: wp.float32, inv_m: wp.float32, inv_i: wp.float32,
                 gravity: wp.vec3, dt: wp.float32, track_energy: int, energy: wp.array(dtype=wp.float64)):
-    # the same step as below in float64 state: v += dt a, w += dt T / I, x += dt v (increments in float32)
-    v = synced64(velocity[i], velocity64[i])
+    # the same step as below in float64 state: v += dt a, w += dt T / I, x += dt v (increments in float32);
+    # the float64 state was synced with the float32 arrays this step (bonds.sync_kinematics64)
+    v = velocity64[i]
     if inv_m > wp.float32(0.0):
         v = v + wp.vec3d(dt * (force * inv_m + gravity))
-    w = synced64(angular_velocity[i], angular_velocity64[i]) + wp.vec3d(dt * torque * inv_i)
+    w = angular_velocity64[i] + wp.vec3d(dt * torque * inv_i)
     if m_roll > wp.float32(0.0) and inv_i > wp.float32(0.0):
         wn = wp.length(w)
         if wn > wp.float64(0.0):
@@ -520,7 +512,7 @@ def integrate64(i: int, position: wp.array(dtype=wp.vec3), velocity: wp.array(dt
             if track_energy != 0:
                 energy[4 * i + 3] = energy[4 * i + 3] + wp.float64(0.5) * (wn * wn - wp.length_sq(w_new)) / wp.float64(inv_i)
             w = w_new
-    x = synced64(position[i], position64[i]) + wp.float64(dt) * v
+    x = position64[i] + wp.float64(dt) * v
     velocity64[i] = v
     angular_velocity64[i] = w
     position64[i] = x

@@ -29,8 +29,8 @@ otherwise): the integrator advances them in float64 and rounds them into the flo
 and the bond kernel takes its relative motion from them, so a rigidly moving leaf stores bond
 forces at float64 rounding (float32 velocities alone leave a random walk ~1e-7 |v| per step).
 A float32 value written from outside (insertion, a prescribed velocity) differs from the
-rounded float64 copy and is adopted (``synced64`` in ``demcal.dem.contact``: once per step by
-``demcal.dem.bonds.sync_kinematics64`` before the bond kernel, and again by the integrator).
+rounded float64 copy and is adopted, once per step before the bond kernel and the integrator
+(``demcal.dem.bonds.sync_kinematics64``); write the float32 arrays between steps, not inside one.
 
 Bond arrays (length ``model.bond_capacity``; slots >= ``sim.n_bonds_used`` are unused). The
 parallel-bond kernel ``demcal.dem.bonds.accumulate_bond_forces(sim)`` is called once per step

@@ -459,10 +459,11 @@ def _resolve_path(path: str | Path) -> Path:
     )
 
 
-def _deep_merge(base: dict[str, Any], top: Mapping[str, Any]) -> dict[str, Any]:
+def deep_merge(base: dict[str, Any], top: Mapping[str, Any]) -> dict[str, Any]:
+    """``top``'s keys over ``base``'s, tables merged recursively (``base`` is updated in place)."""
     for key, value in top.items():
         if isinstance(value, Mapping) and isinstance(base.get(key), dict):
-            base[key] = _deep_merge(base[key], value)
+            base[key] = deep_merge(base[key], value)
         else:
             base[key] = value
     return base
@@ -473,7 +474,7 @@ def repose_config_from_dict(data: Mapping[str, Any], overrides: Mapping[str, Any
     import copy
 
     # Defaults first, the file's values over them (lists replace), then the overrides.
-    merged = _deep_merge(ReposeConfig().model_dump(mode="python"), copy.deepcopy(dict(data)))
+    merged = deep_merge(ReposeConfig().model_dump(mode="python"), copy.deepcopy(dict(data)))
     merged = _apply_overrides(merged, overrides or {})
     try:
         return ReposeConfig.model_validate(merged)

@@ -9,6 +9,7 @@ runs each time (cheap), so the final result of a resumed study equals that of an
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import time
@@ -129,7 +130,7 @@ def effective_rig(cfg: StudyConfig) -> dict[str, Any]:
             inline = dict(cfg.rig or {})
             reference = inline.pop("base", None)
             # an inline table on top of a preset or file: `[rig] base = "repose-quick"` + changed keys
-            base = rc.repose_config_from_dict(_deep_merge(load(reference), inline) if reference else inline).to_toml_dict()
+            base = rc.repose_config_from_dict(rc.deep_merge(copy.deepcopy(load(reference)), inline) if reference else inline).to_toml_dict()
         merged = _merge_study_into_rig(base, cfg)
         return rc.repose_config_from_dict(merged).to_toml_dict()
     except DemcalError as exc:
@@ -138,16 +139,6 @@ def effective_rig(cfg: StudyConfig) -> dict[str, Any]:
     except OSError as exc:
         raise DemcalError(f"cannot read the rig config ({exc}); give an existing repose TOML, a preset name "
                           "or an inline [rig] table", field="rig") from None
-
-
-def _deep_merge(base: dict[str, Any], changes: dict[str, Any]) -> dict[str, Any]:
-    out = json.loads(json.dumps(base))
-    for key, value in changes.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _deep_merge(out[key], value)
-        else:
-            out[key] = value
-    return out
 
 
 def rig_materials(rig: dict[str, Any]) -> dict[str, dict[str, float]]:
