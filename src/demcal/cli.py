@@ -1,17 +1,30 @@
 """The `demcal` command: thin -- it parses, calls the library, prints.
 
 Each package owns its command group in its own `cli.py`; this module only
-mounts them and turns a DemcalError into one clear line and exit code 2.
+mounts them and turns every user error into one line on stderr and exit code 2:
+
+- a DemcalError (the library's named errors) is printed as it is;
+- a usage error (unknown option, bad integer) is printed on one line, with the help hint;
+- any OSError, UnicodeDecodeError, sqlite3.Error or ValueError that still escapes from a
+  command (a path or value from the user that no check caught) is one line too, tagged with
+  its type and the hint to rerun with ``--debug``, which shows the traceback instead
+  (``DEMCAL_DEBUG=1`` does the same). This fallback is a safety net, not the way errors are
+  reported: the tests/cli sweep fails on any fallback line, so a bug cannot hide behind it.
+
+A DemcalWarning (legal but suspicious) is one ``warning:`` line on stderr; the exit code stays 0.
 """
 
 from __future__ import annotations
 
+import os
+import sqlite3
 import sys
+import warnings
 
 import typer
 from rich.console import Console
 
-from demcal.errors import DemcalError
+from demcal.errors import DemcalError, DemcalWarning, one_line
 
 app = typer.Typer(
     name="demcal",
@@ -22,7 +35,10 @@ app = typer.Typer(
 
 
 @app.callback()
-def _root() -> None:
+def _root(
+    debug: bool = typer.Option(False, "--debug", help="show the Python traceback of an error "
+                               "(also: DEMCAL_DEBUG=1)"),
+) -> None:
     """Calibrate DEM parameters of agricultural bulk materials against physical tests."""
 
 
@@ -56,15 +72,96 @@ def version() -> None:
     typer.echo(__version__)
 
 
-def main() -> None:
-    """Entry point of the console script: usage errors are typer's; ours are one line."""
-    try:
-        app()
-    except DemcalError as exc:
-        from rich.markup import escape  # "[target]" in a message is text, not markup
+# Exceptions that, escaping a command, come from the user's files or values (not a bug as such).
+USER_INPUT_ERRORS = (OSError, sqlite3.Error, ValueError)  # UnicodeDecodeError is a ValueError
 
-        err_console.print(f"[bold red]error:[/bold red] {escape(str(exc))}", highlight=False, soft_wrap=True)
-        sys.exit(2)
+
+def _print_error(message: str) -> None:
+    from rich.markup import escape  # "[target]" in a message is text, not markup
+
+    err_console.print(f"[bold red]error:[/bold red] {escape(one_line(message))}", highlight=False, soft_wrap=True)
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """DemcalWarning -> one ``warning:`` line; other warnings as Python prints them."""
+    if issubclass(category, DemcalWarning):
+        from rich.markup import escape
+
+        err_console.print(f"[bold yellow]warning:[/bold yellow] {escape(one_line(message))}", highlight=False,
+                          soft_wrap=True)
+    else:
+        _python_showwarning(message, category, filename, lineno, file, line)
+
+
+_python_showwarning = warnings.showwarning  # the default, kept before main() swaps it
+
+
+def _debug_requested(args: list[str]) -> bool:
+    return "--debug" in args or os.environ.get("DEMCAL_DEBUG", "").strip().lower() not in ("", "0", "false", "no")
+
+
+def _cli_exception_types() -> tuple[type, ...]:
+    """typer's usage-error base class (its own since typer 0.20, click's before)."""
+    found = [getattr(typer, "TyperException", None)]
+    try:
+        import click
+
+        found.append(click.ClickException)
+    except ImportError:  # pragma: no cover - newer typer does not need click
+        pass
+    return tuple(t for t in found if isinstance(t, type))
+
+
+CLI_ERRORS = _cli_exception_types()
+
+
+def _usage_message(exc: Exception) -> str:
+    message = exc.format_message() if hasattr(exc, "format_message") else str(exc)
+    ctx = getattr(exc, "ctx", None)
+    if ctx is not None and getattr(exc, "exit_code", 1) == 2:  # a usage error: say where the help is
+        message += f" (see '{ctx.command_path} --help')"
+    return message
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Entry point of the console script: every user error is one line on stderr, exit 2."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    debug = _debug_requested(args)
+    args = [a for a in args if a != "--debug"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("always", DemcalWarning)  # the same warning for two files is two lines
+        warnings.showwarning = _show_warning
+        code = _run(args, debug)
+    sys.exit(code)
+
+
+def _run(args: list[str], debug: bool) -> int:
+    try:
+        code = app(args=args, prog_name="demcal", standalone_mode=False)
+    except DemcalError as exc:
+        if debug:
+            raise
+        _print_error(str(exc))
+        return 2
+    except CLI_ERRORS as exc:  # usage errors: unknown option, bad value, missing argument
+        if type(exc).__name__ == "NoArgsIsHelpError" and getattr(exc, "ctx", None) is not None:
+            typer.echo(exc.ctx.get_help(), err=True)  # `demcal lab` alone: the group's help
+            return 2
+        _print_error(_usage_message(exc))
+        return int(getattr(exc, "exit_code", 2))
+    except (typer.Abort, KeyboardInterrupt):
+        _print_error("interrupted")
+        return 130
+    except USER_INPUT_ERRORS as exc:
+        if debug:
+            raise
+        where = ""
+        if isinstance(exc, OSError) and exc.filename and str(exc.filename) not in str(exc):
+            where = f" ({exc.filename})"
+        _print_error(f"{exc}{where} [{type(exc).__name__}; rerun with --debug for the traceback, and report it "
+                     "if the input looks right]")
+        return 2
+    return code if isinstance(code, int) else 0
 
 
 if __name__ == "__main__":

@@ -7,6 +7,7 @@ Heavy imports (numpy, scipy) happen inside the commands.
 from __future__ import annotations
 
 import json
+import math
 import sys
 from enum import Enum
 from pathlib import Path
@@ -17,7 +18,7 @@ from rich.console import Console
 from rich import box
 from rich.table import Table as RichTable
 
-from demcal.errors import DemcalError
+from demcal.errors import DemcalError, prepare_output_file
 
 app = typer.Typer(name="doe", help="Designed experiments: designs, ANOVA, optimum, verification.",
                   no_args_is_help=True)
@@ -53,9 +54,35 @@ def _floats(text: str | None, field: str) -> list[float] | None:
     if text is None:
         return None
     try:
-        return [float(v) for v in text.split(",") if v.strip()]
+        values = [float(v) for v in text.split(",") if v.strip()]
     except ValueError:
         raise DemcalError(f"cannot read {text!r}; give comma-separated numbers", field=field) from None
+    if not values:
+        raise DemcalError(f"got {text!r}; give comma-separated numbers", field=field)
+    if not all(math.isfinite(v) for v in values):
+        raise DemcalError(f"got {text!r}; every value must be a finite number", field=field)
+    return values
+
+
+def _finite(value: float, field: str) -> float:
+    if not math.isfinite(value):
+        raise DemcalError(f"must be a finite number, got {value}", field=field)
+    return value
+
+
+def _echo_json(data) -> None:
+    """Strict JSON on stdout: a NaN or inf that reached here is written as null, never as NaN."""
+    typer.echo(json.dumps(_json_safe(data), indent=2, allow_nan=False))
+
+
+def _json_safe(value):
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    return value
 
 
 # the paper's factor codes (Table 2) and the parameter names the study uses
@@ -109,13 +136,17 @@ def design(
     effects: Optional[str] = typer.Option(None, "--effects", help="steepest: effect per factor (sign = direction)"),
     steps: Optional[str] = typer.Option(None, "--steps", help="steepest: step per factor, actual units"),
     start: Optional[str] = typer.Option(None, "--start", help="steepest: start per factor, actual units"),
-    seed: Optional[int] = typer.Option(None, "--seed", help="randomise the run order with this seed"),
+    seed: Optional[int] = typer.Option(None, "--seed", min=0, help="randomise the run order with this seed"),
     response: Optional[str] = typer.Option(None, "--response", help="add an empty response column"),
     out: Optional[Path] = typer.Option(None, "--out", "-o", help="write the run sheet to this CSV"),
 ) -> None:
     """Make a design and write its run sheet (actual and coded levels, std and run order)."""
     from demcal.doe import designs
 
+    if out is not None:
+        prepare_output_file(out, field="--out")
+    if response is not None and not response.strip():
+        raise DemcalError("give the response column a name, e.g. --response angle", field="--response")
     if factors is None and not paper:
         raise DemcalError("give the factors (NAME=LOW:HIGH,...) or --paper", field="--factors")
     from_paper = factors is None
@@ -132,7 +163,10 @@ def design(
     elif kind == DesignKind.bbd:
         d = designs.box_behnken(fs, n_center=5 if center is None else center, seed=seed)
     elif kind == DesignKind.ccd:
-        a = _floats(alpha, "--alpha")[0] if alpha not in ("rotatable", "orthogonal", "face") else alpha
+        a = alpha if alpha in ("rotatable", "orthogonal", "face") else _floats(alpha, "--alpha")
+        if isinstance(a, list) and len(a) != 1:
+            raise DemcalError(f"give one axial distance or rotatable, orthogonal, face; got {alpha!r}", field="--alpha")
+        a = a[0] if isinstance(a, list) else a
         d = designs.central_composite(fs, alpha=a, n_center=center, seed=seed)
     else:
         eff = _floats(effects, "--effects")
@@ -243,7 +277,7 @@ def analyze(
         res = analyze_screening(td.coded, y, factor_names=td.labels)
         _note(td.message)  # after the fit, so that a user error stays one line
         if as_json:
-            typer.echo(json.dumps(res.to_dict(), indent=2))
+            _echo_json(res.to_dict())
         else:
             _print_screening(res)
         return
@@ -252,7 +286,7 @@ def analyze(
     s = fit_response_surface(td.coded, y, td.labels, model=model.value, factors=td.factors)
     _note(td.message)
     if as_json:
-        typer.echo(json.dumps(s.to_dict(), indent=2))
+        _echo_json(s.to_dict())
     else:
         _print_surface(s)
 
@@ -266,9 +300,10 @@ def optimize(
     model: ModelKind = typer.Option(ModelKind.quadratic, "--model", help="linear, 2fi or quadratic"),
     levels: Levels = typer.Option(Levels.auto, "--levels", help="coded, actual or auto"),
     bounds: Optional[str] = typer.Option(None, "--bounds", help="NAME=LOW:HIGH,... coded -1/+1 in actual units"),
-    starts: int = typer.Option(40, "--starts", help="random starting points besides the design points"),
-    seed: int = typer.Option(0, "--seed", help="seed of the random starting points"),
-    n_future: int = typer.Option(1, "--confirmation-runs", help="the prediction interval covers the mean of this many runs"),
+    starts: int = typer.Option(40, "--starts", min=0, help="random starting points besides the design points"),
+    seed: int = typer.Option(0, "--seed", min=0, help="seed of the random starting points"),
+    n_future: int = typer.Option(1, "--confirmation-runs", min=1,
+                                 help="the prediction interval covers the mean of this many runs"),
     as_json: bool = typer.Option(False, "--json", help="print JSON instead of tables"),
 ) -> None:
     """Factor settings inside the design bounds whose predicted response equals the target."""
@@ -277,12 +312,13 @@ def optimize(
 
     if model == ModelKind.screening:
         raise DemcalError("optimize needs a response-surface model: linear, 2fi or quadratic", field="--model")
+    _finite(target, "--target")
     td, y = _load(file, factors, response, levels, bounds)
     s = fit_response_surface(td.coded, y, td.labels, model=model.value, factors=td.factors)
     o = optimize_to_target(s, target, n_starts=starts, seed=seed, n_future=n_future)
     _note(td.message)
     if as_json:
-        typer.echo(json.dumps(o.to_dict(), indent=2))
+        _echo_json(o.to_dict())
         return
     tab = RichTable(title=f"Solutions for target {target:g} (ranked by desirability, then prediction SE)",
                     box=box.SIMPLE_HEAD)
@@ -324,11 +360,15 @@ def verify(
 
     if (file is None) == (values is None):
         raise DemcalError("give either a CSV FILE or --values", field="values")
+    if not 0 < alpha < 1:
+        raise DemcalError(f"must lie between 0 and 1 (e.g. 0.05), got {alpha}", field="--alpha")
+    if target is not None:
+        _finite(target, "--target")
     v = read_table(file).column(response) if file is not None else _floats(values, "--values")
     phys = read_table(physical).column(physical_column or response) if physical is not None else None
     res = verify_against_target(v, target, physical_replicates=phys, alpha=alpha)
     if as_json:
-        typer.echo(json.dumps(res.to_dict(), indent=2))
+        _echo_json(res.to_dict())
     else:
         console.print(res.summary(), highlight=False)
 
@@ -344,12 +384,13 @@ def relative_error(
     from demcal.doe.table import read_table
     from demcal.doe.verify import relative_error_percent
 
+    _finite(target, "--target")
     t = read_table(file)
     y = t.column(response)
     err = relative_error_percent(y, target)
     if as_json:
-        typer.echo(json.dumps({"target": target, "values": y.tolist(), "relative_error_percent": err.tolist(),
-                               "best_row": int(err.argmin()) + 1}))
+        _echo_json({"target": target, "values": y.tolist(), "relative_error_percent": err.tolist(),
+                    "best_row": int(err.argmin()) + 1})
         return
     tab = RichTable(title=f"Relative error (Eq. 5) against {target:g}")
     for c in ("row", response, "relative error %"):

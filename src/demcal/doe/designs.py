@@ -8,6 +8,7 @@ the identity unless a ``seed`` was given, then a seeded random permutation.
 from __future__ import annotations
 
 import csv
+import io
 import math
 from dataclasses import dataclass, field
 from itertools import combinations
@@ -17,7 +18,7 @@ import numpy as np
 import pyDOE3
 
 from demcal.doe.factors import Factor, coded_to_actual
-from demcal.errors import DemcalError
+from demcal.errors import DemcalError, one_line, prepare_output_file, write_atomic
 
 
 def _frozen(a) -> np.ndarray:
@@ -81,25 +82,27 @@ class Design:
     def to_csv(self, path, response_column: str | None = None) -> Path:
         """Write the run sheet (run order). A leading ``#`` line records the factor bounds;
         ``response_column`` adds an empty column to fill in with results."""
-        path = Path(path)
+        path = prepare_output_file(path, field="path")
         rows = self.to_rows()
         header = list(rows[0].keys()) + ([response_column] if response_column else [])
-        names = ", ".join(f"{f.label}={f.name}" for f in self.factors)
-        with path.open("w", newline="") as fh:
-            fh.write(f"# demcal design: {self.kind}; {self.n_runs} runs; seed={self.seed}; factors: {names}\n")
-            fh.write(self.bounds_comment() + "\n")
-            w = csv.writer(fh)
-            w.writerow(header)
-            for r in rows:
-                vals = [f"{v:.10g}" if isinstance(v, float) else v for v in r.values()]
-                w.writerow(vals + ([""] if response_column else []))
-        return path
+        names = one_line(", ".join(f"{f.label}={f.name}" for f in self.factors))
+        fh = io.StringIO(newline="")
+        fh.write(f"# demcal design: {self.kind}; {self.n_runs} runs; seed={self.seed}; factors: {names}\n")
+        fh.write(one_line(self.bounds_comment()) + "\n")
+        w = csv.writer(fh)
+        w.writerow(header)
+        for r in rows:
+            vals = [f"{v:.10g}" if isinstance(v, float) else v for v in r.values()]
+            w.writerow(vals + ([""] if response_column else []))
+        return write_atomic(path, fh.getvalue())  # no half-written sheet if the disk fills
 
 
 def _run_order(n: int, seed: int | None) -> np.ndarray:
     """Run number of each standard row: identity, or a permutation drawn with ``seed``."""
     if seed is None:
         return np.arange(1, n + 1)
+    if int(seed) < 0:
+        raise DemcalError(f"must be >= 0, got {seed}", field="seed")
     sequence = np.random.default_rng(seed).permutation(n)
     order = np.empty(n, dtype=int)
     order[sequence] = np.arange(1, n + 1)
@@ -111,8 +114,10 @@ def _check_factors(factors, minimum: int, kind: str) -> tuple[Factor, ...]:
     if len(factors) < minimum:
         raise DemcalError(f"needs at least {minimum} factors, got {len(factors)}", field=f"{kind}.factors")
     labels = [f.label for f in factors]
-    if len(set(labels)) != len(labels):
-        raise DemcalError(f"factor labels must be unique, got {labels}", field=f"{kind}.factors")
+    repeated = sorted({lab for lab in labels if labels.count(lab) > 1})
+    if repeated:
+        raise DemcalError(f"factor {', '.join(repeated)} is given more than once; give each factor once",
+                          field=f"{kind}.factors")
     return factors
 
 
@@ -169,8 +174,8 @@ def ccd_alpha(k: int, n_center: int, alpha) -> float:
     """Axial distance of a central composite design: rotatable (2^k)^(1/4), orthogonal, face = 1."""
     n_fact = 2**k
     if isinstance(alpha, (int, float)):
-        if alpha <= 0:
-            raise DemcalError(f"must be > 0, got {alpha}", field="central_composite.alpha")
+        if not (math.isfinite(alpha) and alpha > 0):
+            raise DemcalError(f"must be a finite number > 0, got {alpha}", field="central_composite.alpha")
         return float(alpha)
     if alpha == "rotatable":
         # rotatable CCD: alpha = F^(1/4)
@@ -242,12 +247,16 @@ def steepest_ascent(factors, effects, steps=None, *, start=None, n_runs: int = 5
         if step_actual.size != k:
             raise DemcalError(f"needs one step per factor ({k}), got {step_actual.size}",
                               field="steepest_ascent.steps")
+        if not np.all(np.isfinite(step_actual)):
+            raise DemcalError(f"steps must be finite numbers, got {step_actual.tolist()}", field="steepest_ascent.steps")
     if start is None:
         start = np.array([f.low if d >= 0 else f.high for f, d in zip(factors, direction)])
     start = np.asarray(start, dtype=float).ravel()
     if start.size != k:
         raise DemcalError(f"needs one start value per factor ({k}), got {start.size}",
                           field="steepest_ascent.start")
+    if not np.all(np.isfinite(start)):
+        raise DemcalError(f"start values must be finite numbers, got {start.tolist()}", field="steepest_ascent.start")
     path = start[None, :] + np.arange(n_runs)[:, None] * (direction * step_actual)[None, :]
     coded = np.column_stack([f.to_coded(path[:, j]) for j, f in enumerate(factors)])
     all_factors = factors + hold

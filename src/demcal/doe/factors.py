@@ -31,7 +31,10 @@ class Factor:
         if not self.name:
             raise DemcalError("a factor needs a non-empty name", field="factor.name")
         lo, hi = float(self.low), float(self.high)
-        if not (np.isfinite(lo) and np.isfinite(hi)) or hi <= lo:
+        if not (np.isfinite(lo) and np.isfinite(hi)):
+            raise DemcalError(f"low and high must be finite numbers, got low={self.low}, high={self.high}",
+                              field=f"factor.{self.name}")
+        if hi <= lo:
             raise DemcalError(
                 f"high must be greater than low, got low={self.low}, high={self.high}; "
                 "give the factor's range as low < high",
@@ -81,10 +84,17 @@ def parse_bounds(text: str) -> dict[str, tuple[float, float]]:
         try:
             name, rng = item.split("=", 1)
             lo, hi = rng.split(":", 1)
-            out[name.strip()] = (float(lo), float(hi))
+            name, low, high = name.strip(), float(lo), float(hi)
         except ValueError:
             raise DemcalError(
                 f"cannot read {item!r}; write bounds as NAME=LOW:HIGH, e.g. X2=0.85:0.95",
                 field="bounds",
             ) from None
+        if not name:
+            raise DemcalError(f"{item!r} has no factor name; write NAME=LOW:HIGH", field="bounds")
+        if name in out:
+            raise DemcalError(f"factor {name} is given twice; give each factor once", field="bounds")
+        if not (np.isfinite(low) and np.isfinite(high)):
+            raise DemcalError(f"{item!r}: low and high must be finite numbers", field=f"bounds.{name}")
+        out[name] = (low, high)
     return out

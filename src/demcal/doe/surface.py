@@ -26,6 +26,8 @@ from demcal.doe.factors import Factor
 from demcal.errors import DemcalError
 
 MODELS = ("linear", "2fi", "quadratic")
+# Squares of |y| above ~1e154 overflow float64; keep a margin for sums over runs and X'X products.
+MAX_ABS_RESPONSE = 1e100
 
 
 def model_terms(k: int, model: str) -> np.ndarray:
@@ -333,6 +335,14 @@ def fit_response_surface(coded, response, factor_names, model: str = "quadratic"
         alias = _first_aliased_term(X, terms)
         raise DemcalError(f"term {alias} is aliased (the design cannot estimate it); choose a smaller "
                           "model or a design that supports it", field="model")
+    big = float(np.max(np.abs(y)))
+    if big > MAX_ABS_RESPONSE:
+        raise DemcalError(f"holds {big:.3g}; sums of squares of responses beyond ~{MAX_ABS_RESPONSE:.0e} overflow "
+                          "a float, so the ANOVA would be inf/nan: check the column, or change its unit",
+                          field="response")
+    if np.ptp(y) == 0:
+        raise DemcalError(f"every run has the same response {y[0]:g}: there is no variation to fit or test; "
+                          "check that the response column holds the measured values", field="response")
     xtx_inv = np.linalg.inv(X.T @ X)
     beta = xtx_inv @ X.T @ y
     fitted = X @ beta
@@ -340,6 +350,9 @@ def fit_response_surface(coded, response, factor_names, model: str = "quadratic"
     df_res = n - p
     ss_res = float(resid @ resid)
     ss_tot = float(((y - y.mean()) ** 2).sum())
+    if not (np.all(np.isfinite(beta)) and np.isfinite(ss_res) and np.isfinite(ss_tot)):
+        raise DemcalError("the fit overflowed (non-finite coefficients or sums of squares); check the response "
+                          "values, or rescale them", field="response")
     mse = ss_res / df_res
     anova: list[AnovaRow] = []
     ss_model = ss_tot - ss_res

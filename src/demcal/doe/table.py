@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from demcal.doe.factors import Factor, parse_bounds
-from demcal.errors import DemcalError
+from demcal.errors import DemcalError, read_text
 
 LEVELS = ("auto", "coded", "actual")
 
@@ -55,11 +55,10 @@ class Table:
 def read_table(path) -> Table:
     """Read a CSV with a header row; ``#`` lines are comments (``# bounds:`` is parsed)."""
     p = Path(path)
-    if not p.is_file():
-        raise DemcalError(f"file not found: {p}; give the path of a CSV table", field="file")
+    text = read_text(p, field="file", what="CSV table")
     bounds: dict = {}
     data_lines = []
-    for line in p.read_text(encoding="utf-8-sig").splitlines():
+    for line in text.splitlines():
         s = line.strip()
         if not s:
             continue
@@ -74,8 +73,10 @@ def read_table(path) -> Table:
                           field="file")
     reader = list(csv.reader(data_lines))
     header = tuple(h.strip() for h in reader[0])
-    if len(set(header)) != len(header):
-        raise DemcalError(f"{p} has repeated column names {header}", field="file")
+    repeated = sorted({h for h in header if header.count(h) > 1})
+    if repeated:
+        raise DemcalError(f"{p} names the column(s) {', '.join(map(repr, repeated))} more than once; "
+                          "give every column its own name", field="file")
     rows = tuple(tuple(r) for r in reader[1:])
     if not rows:
         raise DemcalError(f"{p} has a header but no data rows", field="file")
