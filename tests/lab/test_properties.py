@@ -101,3 +101,49 @@ def test_to_material_for_the_engine():
     assert m.poisson_ratio == p.poisson_ratio.mean
     with pytest.raises(DemcalError, match="needs density and compression"):
         properties_from_csv(EXAMPLES / "lab-density.csv").to_material()
+
+
+DENSITY_HEADER = "sample,mass_g,water_volume_ml,total_volume_ml\n"
+
+
+@pytest.mark.parametrize("row, needle", [
+    ("1,1e308,20,21", "denser than osmium"),                 # density overflows to inf
+    ("1,1.15,20,20.0000000000001", "denser than osmium"),   # V1 - V0 = 1e-13 mL -> 1.1e16 kg/m^3
+    ("1,1.15,-20,21", "water volume before the leaves"),    # a negative V0
+    ("1,1.15,0,21", "water volume before the leaves"),      # no water at all
+])
+def test_impossible_density_readings_are_errors(tmp_path, row, needle):
+    p = tmp_path / "d.csv"
+    p.write_text(DENSITY_HEADER + "1,3.0,50.0,53.5\n" + row.replace("1,", "2,", 1) + "\n")
+    with pytest.raises(DemcalError, match=needle) as info:
+        read_lab_csv(p)
+    assert "data row 2" in str(info.value)
+
+
+def test_implausible_but_possible_density_is_a_warning(tmp_path):
+    from demcal.errors import DemcalWarning
+
+    p = tmp_path / "d.csv"
+    p.write_text(DENSITY_HEADER + "1,11.5,20,21\n")  # 11 500 kg/m^3: lead, not a leaf (mass in mg?)
+    with pytest.warns(DemcalWarning, match="11500 kg/m\\^3.*range of agricultural materials"):
+        r = read_lab_csv(p)
+    assert r.density.mean == pytest.approx(11500.0)
+
+
+def test_duplicated_column_and_binary_sheet_are_errors(tmp_path):
+    p = tmp_path / "d.csv"
+    p.write_text("sample,mass_g,mass_g,water_volume_ml,total_volume_ml\n1,1,1.15,20,20.1\n")
+    with pytest.raises(DemcalError, match="'mass_g' more than once"):
+        read_lab_csv(p)
+    p.write_bytes(bytes(range(256)) * 8)
+    with pytest.raises(DemcalError, match="binary file"):
+        read_lab_csv(p)
+    with pytest.raises(DemcalError, match="is a directory"):
+        read_lab_csv(tmp_path)
+
+
+def test_stiffer_than_diamond_is_an_error(tmp_path):
+    p = tmp_path / "c.csv"
+    p.write_text("diameter_mm,length_mm,force_n,length_change_mm,diameter_change_mm\n1.5,3,1e300,0.1,0.01\n")
+    with pytest.raises(DemcalError, match="stiffer than diamond"):
+        read_lab_csv(p)

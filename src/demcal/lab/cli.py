@@ -29,7 +29,7 @@ def properties(
 
     props = properties_from_csv(csv_files)
     if as_json:
-        typer.echo(json.dumps(props.to_dict(), indent=2))
+        typer.echo(json.dumps(props.to_dict(), indent=2, allow_nan=False))
         return
     tab = RichTable(title="Intrinsic properties (mean, sd over repeats)")
     for c in ("property", "mean", "sd", "n", "unit", "equation"):

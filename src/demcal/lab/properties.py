@@ -11,10 +11,16 @@ from pathlib import Path
 
 import numpy as np
 
-from demcal.errors import DemcalError
+from demcal.errors import DemcalError, warn
 
 DENSITY_COLUMNS = ("mass_g", "water_volume_ml", "total_volume_ml")
 COMPRESSION_COLUMNS = ("diameter_mm", "length_mm", "force_n", "length_change_mm", "diameter_change_mm")
+# Osmium, the densest element: no true density can exceed it.
+DENSEST_MATERIAL_KG_M3 = 22_590.0
+# True densities of agricultural materials (leaves, stalks, grains, seeds, fruit) lie well inside this.
+PLAUSIBLE_DENSITY_KG_M3 = (100.0, 3000.0)
+# Diamond's Young's modulus (~1.2 TPa): no material is stiffer.
+STIFFEST_MODULUS_PA = 1.2e12
 
 
 # Eq. 1 of the seed paper: rho = M / (V1 - V0)
@@ -118,25 +124,57 @@ def _samples(table) -> tuple[str, ...]:
     return tuple(str(i + 1) for i in range(table.n_rows))
 
 
-def _positive(values, name, path):
+def _positive(values, name, path, what: str = ""):
     bad = np.nonzero(~(values > 0))[0]
     if bad.size:
-        raise DemcalError(f"data row {int(bad[0]) + 1} of {path} holds {values[bad[0]]:g}; it must be > 0",
+        about = f" ({what})" if what else ""
+        raise DemcalError(f"data row {int(bad[0]) + 1} of {path} holds {values[bad[0]]:g}; it must be > 0{about}",
                           field=f"column {name}")
 
 
+def _finite_results(values, name, path, column, upper=None, what=""):
+    """Row-wise results (a modulus) must be finite and, with ``upper``, not beyond it."""
+    ok = np.isfinite(values) & ((values <= upper) if upper is not None else True)
+    bad = np.nonzero(~ok)[0]
+    if bad.size:
+        i = int(bad[0])
+        raise DemcalError(f"data row {i + 1} of {path} gives {name} {values[i]:.3g}{what}; check the readings "
+                          "and their units (mm, N)", field=f"column {column}")
+
+
 def density_from_table(table) -> DensityResult:
-    """Eq. 1 per sample from columns mass_g, water_volume_ml (V0), total_volume_ml (V1)."""
+    """Eq. 1 per sample from columns mass_g, water_volume_ml (V0), total_volume_ml (V1).
+
+    A density that cannot be (not finite, denser than osmium: the volume difference is below
+    any reading's resolution) is an error; one outside the range of agricultural materials a
+    DemcalWarning (check the units: grams and millilitres).
+    """
     mass = table.column("mass_g")
     v0 = table.column("water_volume_ml")
     v1 = table.column("total_volume_ml")
     _positive(mass, "mass_g", table.path)
+    _positive(v0, "water_volume_ml", table.path, what="the water volume before the leaves go in")
     bad = np.nonzero(~(v1 > v0))[0]
     if bad.size:
         i = int(bad[0])
         raise DemcalError(f"data row {i + 1} of {table.path}: total volume {v1[i]:g} mL must exceed the water "
                           f"volume {v0[i]:g} mL (leaves immersed)", field="column total_volume_ml")
-    rho = true_density(mass * 1e-3, v0 * 1e-6, v1 * 1e-6)
+    with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
+        rho = true_density(mass * 1e-3, v0 * 1e-6, v1 * 1e-6)
+    bad = np.nonzero(~(np.isfinite(rho) & (rho <= DENSEST_MATERIAL_KG_M3)))[0]
+    if bad.size:
+        i = int(bad[0])
+        raise DemcalError(
+            f"data row {i + 1} of {table.path}: {mass[i]:g} g in V1 - V0 = {v1[i] - v0[i]:.3g} mL gives a density of "
+            f"{rho[i]:.3g} kg/m^3, denser than osmium ({DENSEST_MATERIAL_KG_M3:g} kg/m^3, the densest element); "
+            "check mass_g (grams) and the two volume readings (millilitres)", field="column mass_g")
+    lo, hi = PLAUSIBLE_DENSITY_KG_M3
+    odd = np.nonzero((rho < lo) | (rho > hi))[0]
+    if odd.size:
+        i = int(odd[0])
+        warn(f"data row {i + 1} of {table.path} gives {rho[i]:.5g} kg/m^3 ({odd.size} of {rho.size} rows outside "
+             f"{lo:g}-{hi:g} kg/m^3, the range of agricultural materials); check the units: mass in g, volumes in mL",
+             field="column mass_g")
     return DensityResult(_samples(table), rho, Summary.of(rho))
 
 
@@ -154,8 +192,11 @@ def compression_from_table(table) -> CompressionResult:
     if bad.size:
         raise DemcalError(f"data row {int(bad[0]) + 1} of {table.path}: the length change must be smaller "
                           "than the length", field="column length_change_mm")
-    e = elastic_modulus(cols["force_n"], stem_cross_section_area(d0), dl / l0)
-    mu = poisson_ratio(dl, l0, dd, d0)
+    with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
+        e = elastic_modulus(cols["force_n"], stem_cross_section_area(d0), dl / l0)
+        mu = poisson_ratio(dl, l0, dd, d0)
+    _finite_results(e, "an elastic modulus of", table.path, "force_n", STIFFEST_MODULUS_PA,
+                    f" Pa, stiffer than diamond ({STIFFEST_MODULUS_PA:g} Pa)")
     bad = np.nonzero(~((mu > 0) & (mu < 0.5)))[0]
     if bad.size:
         i = int(bad[0])
