@@ -31,3 +31,51 @@ def test_bad_mesh_is_a_demcal_error(tmp_path):
     r = runner.invoke(app, ["particles", "fill", str(bad)])
     assert r.exit_code != 0
     assert "open" in str(r.exception)
+
+
+def demcal(capsys, *args):
+    """`demcal ARGS` in-process through the console entry point: (exit code, stdout, stderr)."""
+    import pytest
+
+    from demcal.cli import main
+
+    with pytest.raises(SystemExit) as info:
+        main([str(a) for a in args])
+    out = capsys.readouterr()
+    return info.value.code, out.out, out.err
+
+
+def test_random_bytes_are_not_a_mesh_or_a_template(tmp_path, capsys):
+    junk = bytes((i * 7919 + 13) % 256 for i in range(3000))
+    (tmp_path / "scan.stl").write_bytes(junk)
+    (tmp_path / "t.npz").write_bytes(junk)
+    code, _, err = demcal(capsys, "particles", "fill", tmp_path / "scan.stl")
+    assert code == 2 and "is not an STL" in err and "charset" not in err and err.count("\n") == 1
+    code, _, err = demcal(capsys, "particles", "info", tmp_path / "t.npz")
+    assert code == 2 and "not an .npz archive" in err and "allow_pickle" not in err
+
+
+def test_contact_factor_at_most_one_is_refused(capsys):
+    code, out, err = demcal(capsys, "particles", "fill", builtin_mesh_path("single_bud"), "--radius-mm", "0.5",
+                            "--contact-factor", "0.5")
+    assert code == 2 and out == "" and "contact_radius_factor" in err and "bonds no two spheres" in err
+
+
+def test_unwritable_png_writes_nothing(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("a file, not a folder")
+    code, out, err = demcal(capsys, "particles", "builtin", "single_bud", "--out", tmp_path / "t.npz",
+                            "--png", blocker / "p.png")
+    assert code == 2 and "--png" in err and out == ""
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]  # no t.npz left behind
+
+
+def test_two_shells_warn_that_the_template_falls_apart(tmp_path, capsys):
+    import trimesh
+
+    a, b = trimesh.creation.box((3, 3, 1)), trimesh.creation.box((3, 3, 1))
+    b.apply_translation([5, 0, 0])
+    trimesh.util.concatenate([a, b]).export(tmp_path / "two.stl")
+    code, out, err = demcal(capsys, "particles", "fill", tmp_path / "two.stl", "--no-align")
+    assert code == 0 and json.loads(out)["n_bodies"] == 2
+    assert err.startswith("warning:") and "falls apart into 2" in err and err.count("\n") == 1

@@ -12,6 +12,8 @@ import argparse
 from importlib import resources
 from pathlib import Path
 
+import numpy as np
+
 from demcal.errors import DemcalError
 from demcal.particles.scaling import REFERENCE_RADIUS, scaled_to_reference
 from demcal.particles.shapes import TABLE1_SIZES_MM, build_leaf_template, leaf_shape
@@ -64,8 +66,8 @@ def load_builtin_template(name: str, sphere_radius: float = REFERENCE_RADIUS,
     (the shipped files use 1.2 r, i.e. 0.3 mm at r = 0.25 mm).
     """
     _check_name(name)
-    if not sphere_radius > 0:
-        raise DemcalError(f"must be > 0, got {sphere_radius}; set a radius in m (e.g. 0.25e-3)",
+    if not (np.isfinite(sphere_radius) and sphere_radius > 0):
+        raise DemcalError(f"must be a finite number > 0, got {sphere_radius}; set a radius in m (e.g. 0.25e-3)",
                           field="sphere_radius")
     template = None
     for r in SHIPPED_RADII:

@@ -3,26 +3,55 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Optional
 
 import typer
 
-from demcal.errors import DemcalError
+from demcal.errors import DemcalError, prepare_output_file, warn
+from demcal.lab.properties import DENSEST_MATERIAL_KG_M3
 
 app = typer.Typer(help="Bonded multi-sphere leaf templates: from scans (STL/OBJ/PLY) or Table 1 sizes.",
                   no_args_is_help=True)
 
 
-def _write(template, out: Optional[Path], csv: Optional[Path], png: Optional[Path]) -> None:
+def _check_outputs(out: Optional[Path], csv: Optional[Path], png: Optional[Path]) -> None:
+    """Every output path writable before the template is built (nothing is lost, nothing partial)."""
+    given = [p.resolve() for p in (out, csv, png) if p is not None]
+    if len(set(given)) != len(given):
+        raise DemcalError("--out, --csv and --png must name different files", field="--out")
     if out is not None:
-        template.save(out)
+        prepare_output_file(out, field="--out", suffixes=(".npz",))
     if csv is not None:
-        template.to_edem_csv(csv)
+        prepare_output_file(csv, field="--csv", suffixes=(".csv",))
     if png is not None:
-        from demcal.particles.render import render_template
+        prepare_output_file(png, field="--png", suffixes=(".png",))
 
-        render_template(template, png)
+
+def _write(template, out: Optional[Path], csv: Optional[Path], png: Optional[Path]) -> None:
+    """Write the requested files; if one fails, the ones this command wrote are removed again."""
+    written: list[Path] = []
+    try:
+        if out is not None:
+            written.append(template.save(out))
+        if csv is not None:
+            written.append(template.to_edem_csv(csv))
+        if png is not None:
+            from demcal.particles.render import render_template
+
+            written.append(render_template(template, png))
+    except BaseException:
+        for path in written:
+            path.unlink(missing_ok=True)
+        raise
+
+
+def _check_bodies(template) -> None:
+    if template.n_bodies > 1:
+        warn(f"the template falls apart into {template.n_bodies} separately bonded bodies "
+             f"({template.n_spheres} spheres, {template.n_bonds} bonds); a leaf should be one body: "
+             "check the mesh (separate shells?) or raise the contact radius", field=template.name)
 
 
 def _summary(template) -> dict:
@@ -54,9 +83,14 @@ def fill(
     """Fill a scanned leaf with equal spheres and bond them (one layer where thinner than a sphere)."""
     from demcal.particles.fill import fill_mesh
 
+    _check_outputs(out, csv, png)
+    if not (math.isfinite(density) and 0 < density <= DENSEST_MATERIAL_KG_M3):
+        raise DemcalError(f"must be a finite density in kg/m^3 between 0 and {DENSEST_MATERIAL_KG_M3:g} (osmium), "
+                          f"got {density}; fresh tea leaves: 851.4", field="--density")
     t = fill_mesh(mesh, radius_mm * 1e-3, mesh_unit=mesh_unit, lattice=lattice, align=align,
                   density=density, contact_radius_factor=contact_factor)
     _write(t, out, csv, png)
+    _check_bodies(t)
     typer.echo(json.dumps(_summary(t), indent=2))
 
 
@@ -71,8 +105,10 @@ def builtin(
     """A built-in tea template (Table 1 sizes); coarse radii keep the leaf's mass and bending stiffness."""
     from demcal.particles.builtin import load_builtin_template
 
+    _check_outputs(out, csv, png)
     t = load_builtin_template(name, radius_mm * 1e-3)
     _write(t, out, csv, png)
+    _check_bodies(t)
     typer.echo(json.dumps(_summary(t), indent=2))
 
 
@@ -85,6 +121,7 @@ def info(
     """Print a template's counts, size, mass and bond parameters."""
     from demcal.particles.template import Template
 
+    _check_outputs(None, None, png)
     if path.suffix.lower() == ".csv":
         t = Template.from_edem_csv(path, length_unit=length_unit)
     elif path.suffix.lower() == ".npz":
@@ -92,4 +129,5 @@ def info(
     else:
         raise DemcalError(f"'{path.name}' is neither a .npz template nor a .csv export", field="path")
     _write(t, None, None, png)
+    _check_bodies(t)
     typer.echo(json.dumps(_summary(t), indent=2))

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from demcal.errors import DemcalError
+from demcal.errors import DemcalError, check_input_file, one_line
 from demcal.particles.template import (
     PAPER_CONTACT_RADIUS_FACTOR,
     TEA_DENSITY,
@@ -33,21 +33,47 @@ LATTICES = ("hexagonal", "square")
 
 def load_mesh(path: str | Path, mesh_unit: str = "mm") -> trimesh.Trimesh:
     """Read an STL/OBJ/PLY surface mesh and convert it to metres (scans are usually in mm)."""
-    path = Path(path)
-    if not path.is_file():
-        raise DemcalError(f"no such mesh file '{path}'", field="mesh_path")
-    if path.suffix.lower() not in (".stl", ".obj", ".ply", ".off", ".glb", ".gltf"):
+    path = check_input_file(path, field="mesh_path", what="mesh file (STL, OBJ, PLY)")
+    suffix = path.suffix.lower()
+    if suffix not in (".stl", ".obj", ".ply", ".off", ".glb", ".gltf"):
         raise DemcalError(f"'{path.name}' is not a mesh file; use STL, OBJ or PLY", field="mesh_path")
+    if suffix == ".stl":
+        _check_stl(path)
     try:
         loaded = trimesh.load(path, force="mesh", process=True)
     except Exception as exc:  # noqa: BLE001 - unreadable file is a user error
-        raise DemcalError(f"cannot read '{path}' as a mesh ({exc})", field="mesh_path") from exc
+        # the loader's own words only when they are about the file (not e.g. a missing optional module)
+        reason = "" if isinstance(exc, ImportError) else f": {one_line(exc)[:200]}"
+        raise DemcalError(f"cannot read '{path}' as a {suffix[1:].upper()} mesh (damaged, or not a mesh{reason}); "
+                          "export the scan again as STL, OBJ or PLY", field="mesh_path") from None
     if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
         raise DemcalError(f"'{path}' holds no triangles (empty mesh); export the scan's surface",
                           field="mesh_path")
     mesh = loaded.copy()
     mesh.apply_scale(_unit_scale(mesh_unit, "mesh_unit"))
     return mesh
+
+
+def _check_stl(path: Path) -> None:
+    """An STL is ASCII ('solid ... facet ... endsolid') or binary (80-byte header, uint32 count,
+    50 bytes per triangle): anything else is not an STL, whatever its name."""
+    size = path.stat().st_size
+    with path.open("rb") as handle:
+        head = handle.read(84)
+        if len(head) == 84 and size == 84 + 50 * int.from_bytes(head[80:84], "little"):
+            return  # a binary STL of the size its header announces
+        handle.seek(0)
+        text = handle.read(4096)
+    try:
+        sample = text.decode("ascii")
+    except UnicodeDecodeError:
+        sample = ""
+    if sample.lstrip().lower().startswith("solid") and ("facet" in sample.lower() or size < 4096):
+        return  # ASCII STL
+    count = int.from_bytes(head[80:84], "little") if len(head) == 84 else 0
+    raise DemcalError(f"'{path}' is not an STL: not ASCII ('solid ... facet ...') and not binary (the header "
+                      f"announces {count} triangles = {84 + 50 * count} bytes, the file has {size}); "
+                      "export the scan again", field="mesh_path")
 
 
 def check_closed_mesh(mesh: trimesh.Trimesh, what: str = "mesh") -> trimesh.Trimesh:
@@ -173,7 +199,7 @@ def fill_mesh_centres(
 ) -> np.ndarray:
     """Sphere centres (n, 3), m, filling a closed mesh (already in metres) on a lattice."""
     if not np.isfinite(sphere_radius) or sphere_radius <= 0:
-        raise DemcalError(f"must be > 0, got {sphere_radius}; set a positive radius in m", field="sphere_radius")
+        raise DemcalError(f"must be a finite number > 0, got {sphere_radius}; set a positive radius in m", field="sphere_radius")
     if lattice not in LATTICES:
         raise DemcalError(f"unknown lattice '{lattice}'; use one of {LATTICES}", field="lattice")
     m = check_closed_mesh(mesh)
@@ -249,6 +275,13 @@ def fill_mesh(
         contact_radius_factor = PAPER_CONTACT_RADIUS_FACTOR
     bonds = find_bonds(centres, radii, contact_radius, contact_radius_factor)
     rc = contact_radius if contact_radius is not None else float(sphere_radius * contact_radius_factor)
+    if not rc > sphere_radius:
+        # lattice neighbours touch at 2r: contact spheres of radius rc overlap only if rc > r
+        field = "contact_radius" if contact_radius is not None else "contact_radius_factor"
+        raise DemcalError(f"a contact radius of {rc / sphere_radius:g} x the sphere radius bonds no two spheres "
+                          "(lattice neighbours touch at 2r, so their contact spheres overlap only for a contact "
+                          "radius > r): the template would fall apart into single spheres; use more than 1 x r "
+                          "(the paper: 1.2, 0.3 mm for 0.25 mm spheres)", field=field)
     if recentre:
         centres = centres - centres.mean(axis=0)
     return Template(name=name or "mesh", centres=centres, radii=radii, bonds=bonds, density=density,

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import numpy as np
 
+from demcal.errors import prepare_output_file, write_atomic
 from demcal.particles.template import Template
 
 _COLOURS = ["#7a5c2e", "#9bc53d", "#3f8f29", "#2d6a1f", "#5aa02c", "#1e4d14"]
@@ -46,8 +48,10 @@ def render_template(template: Template, path: str | Path, *, dpi: int = 130) -> 
     handles = [plt.Line2D([], [], marker="o", ls="", color=_COLOURS[k % len(_COLOURS)], label=n)
                for k, n in enumerate(template.part_names)]
     axes[0].legend(handles=handles, loc="best", fontsize=7, framealpha=0.8)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=dpi)
-    plt.close(fig)
-    return path
+    path = prepare_output_file(path, field="png")
+    buffer = io.BytesIO()
+    try:
+        fig.savefig(buffer, dpi=dpi, format=path.suffix.lstrip(".").lower() or "png")
+    finally:
+        plt.close(fig)
+    return write_atomic(path, buffer.getvalue())

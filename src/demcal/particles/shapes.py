@@ -198,7 +198,7 @@ def build_leaf_template(
     :func:`demcal.particles.scaling.coarse_template` for a bending-stiffness-preserving coarse model.
     """
     if not np.isfinite(sphere_radius) or sphere_radius <= 0:
-        raise DemcalError(f"must be > 0, got {sphere_radius}; set a positive radius in m", field="sphere_radius")
+        raise DemcalError(f"must be a finite number > 0, got {sphere_radius}; set a positive radius in m", field="sphere_radius")
     shape = leaf_shape(name)
     if sphere_radius * 2 < shape.thickness_mm * MM:
         raise DemcalError(

@@ -12,13 +12,15 @@ from __future__ import annotations
 import csv
 import io
 import re
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-from demcal.errors import DemcalError
+from demcal.errors import (DemcalError, check_input_file, one_line, prepare_output_file, read_text,
+                            write_atomic)
 
 # Seed paper, Table 3 (Bonding V2 parameters of tea granules), SI units.
 PAPER_BOND_NORMAL_STIFFNESS_PER_AREA = 5e9  # N/m^3
@@ -61,13 +63,13 @@ def find_bonds(
         )
     if contact_radius is not None:
         if not np.isfinite(contact_radius) or contact_radius <= 0:
-            raise DemcalError(f"must be > 0, got {contact_radius}; set a positive length in m",
+            raise DemcalError(f"must be a finite number > 0, got {contact_radius}; set a positive length in m",
                               field="contact_radius")
         rc = np.full(len(radii), float(contact_radius))
     else:
         if not np.isfinite(contact_radius_factor) or contact_radius_factor <= 0:
             raise DemcalError(
-                f"must be > 0, got {contact_radius_factor}; the paper used 1.2",
+                f"must be a finite number > 0, got {contact_radius_factor}; the paper used 1.2",
                 field="contact_radius_factor",
             )
         rc = radii * float(contact_radius_factor)
@@ -157,7 +159,7 @@ class Template:
                     "bond_critical_shear_stress", "bond_radius_scale"):
             v = float(getattr(self, key))
             if not np.isfinite(v) or v <= 0:
-                raise DemcalError(f"must be > 0, got {v}", field=f"{f}.{key}")
+                raise DemcalError(f"must be a finite number > 0, got {v}", field=f"{f}.{key}")
             object.__setattr__(self, key, v)
         part_ids = (np.zeros(n, dtype=np.int64) if self.part_ids is None
                     else np.asarray(self.part_ids, dtype=np.int64).reshape(-1))
@@ -246,9 +248,10 @@ class Template:
         path = Path(path)
         if path.suffix != ".npz":
             raise DemcalError(f"template files end in .npz, got '{path.name}'", field="path")
-        path.parent.mkdir(parents=True, exist_ok=True)
+        prepare_output_file(path, field="path")
+        buffer = io.BytesIO()
         np.savez_compressed(
-            path,
+            buffer,
             format_version=np.int64(_FORMAT_VERSION),
             name=np.str_(self.name),
             description=np.str_(self.description),
@@ -265,18 +268,20 @@ class Template:
             bond_critical_shear_stress=np.float64(self.bond_critical_shear_stress),
             bond_radius_scale=np.float64(self.bond_radius_scale),
         )
-        return path
+        return write_atomic(path, buffer.getvalue())  # never a half-written template
 
     @classmethod
     def load(cls, path: str | Path) -> "Template":
-        path = Path(path)
-        if not path.is_file():
-            raise DemcalError(f"no such template file '{path}'", field="path")
+        path = check_input_file(path, field="path", what="template .npz")
+        if not zipfile.is_zipfile(path):  # numpy would take other bytes for a pickle and suggest allow_pickle
+            raise DemcalError(f"'{path}' is not an .npz archive (not a zip file); give a template written by "
+                              "Template.save or `demcal particles ... --out T.npz`", field="path")
         try:
             with np.load(path, allow_pickle=False) as z:
                 d = {k: z[k] for k in z.files}
         except Exception as exc:  # noqa: BLE001 - any unreadable file is a user error
-            raise DemcalError(f"'{path}' is not a demcal template .npz ({exc})", field="path") from exc
+            reason = "it holds Python objects, which demcal never writes" if "pickle" in str(exc) else one_line(exc)
+            raise DemcalError(f"'{path}' is not a demcal template .npz ({reason})", field="path") from None
         missing = {"centres", "radii", "bonds", "density", "contact_radius"} - set(d)
         if missing:
             raise DemcalError(f"'{path}' lacks {sorted(missing)}; write it with Template.save", field="path")
@@ -299,17 +304,16 @@ class Template:
     def to_edem_csv(self, path: str | Path, length_unit: str = "mm") -> Path:
         """Export radius, id, x, y, z (what the paper exported from EDEM), ids 1..n."""
         scale = _unit_scale(length_unit, "length_unit")
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with path.open("w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow([f"radius ({length_unit})", "id", f"x ({length_unit})", f"y ({length_unit})",
-                        f"z ({length_unit})"])
-            for i in range(self.n_spheres):
-                c = self.centres[i] / scale
-                w.writerow([repr(float(self.radii[i] / scale)), i + 1, repr(float(c[0])),
-                            repr(float(c[1])), repr(float(c[2]))])
-        return path
+        path = prepare_output_file(path, field="path")
+        fh = io.StringIO(newline="")
+        w = csv.writer(fh)
+        w.writerow([f"radius ({length_unit})", "id", f"x ({length_unit})", f"y ({length_unit})",
+                    f"z ({length_unit})"])
+        for i in range(self.n_spheres):
+            c = self.centres[i] / scale
+            w.writerow([repr(float(self.radii[i] / scale)), i + 1, repr(float(c[0])),
+                        repr(float(c[1])), repr(float(c[2]))])
+        return write_atomic(path, fh.getvalue())
 
     @classmethod
     def from_edem_csv(
@@ -330,9 +334,7 @@ class Template:
         ``length_unit``; when neither says, it is an error rather than a guess.
         """
         path = Path(path)
-        if not path.is_file():
-            raise DemcalError(f"no such CSV file '{path}'", field="path")
-        text = path.read_text(errors="replace")
+        text = read_text(path, field="path", what="sphere CSV (radius,id,x,y,z)")
         rows = list(csv.reader(io.StringIO(text)))
         header_at = None
         for k, row in enumerate(rows):
