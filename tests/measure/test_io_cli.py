@@ -157,3 +157,44 @@ def test_engine_checkpoint_gives_its_active_spheres(tmp_path):
     p, r = read_pile(path)
     assert np.allclose(p, sim.positions()) and np.allclose(r, sim.radii())
     assert np.allclose(np.sort(r), [0.8e-3, 1e-3, 1.2e-3])
+
+
+def test_absurd_radius_duplicated_column_and_binary_files_are_errors(tmp_path, pile):
+    positions, radii = pile
+    big = radii.copy()
+    big[5] = 1e300   # one absurd radius: the measurement would link every pair instead of failing
+    path = tmp_path / "big.csv"
+    write_csv(path, positions, big)
+    with pytest.raises(DemcalError, match="particle 6 has radius 1e\\+300") as info:
+        read_pile(path)
+    assert info.value.field == "column radius"
+    path.write_text("x,y,z,radius,x\n0,0,0,0.001,5\n")
+    with pytest.raises(DemcalError, match="names x more than once"):
+        read_pile(path)
+    junk = bytes((i * 7919 + 13) % 256 for i in range(3000))
+    for name in ("junk.csv", "junk.npz"):
+        (tmp_path / name).write_bytes(junk)
+        with pytest.raises(DemcalError) as info:
+            read_pile(tmp_path / name)
+        assert "allow_pickle" not in str(info.value) and ("binary" in str(info.value) or "not an .npz" in str(info.value))
+    with pytest.raises(DemcalError, match="is a directory"):
+        read_pile(tmp_path)
+
+
+def test_unwritable_plot_fails_before_the_measurement(tmp_path, pile, monkeypatch, capsys):
+    import demcal.measure.repose as repose
+    from demcal.cli import main
+
+    path = tmp_path / "pile.csv"
+    write_csv(path, *pile)
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+
+    def no_measurement(*args, **kwargs):
+        raise AssertionError("measured before the output was checked")
+
+    monkeypatch.setattr(repose, "measure_repose_angle", no_measurement)
+    with pytest.raises(SystemExit) as info:
+        main(["measure", "repose", str(path), "--plot", str(blocker / "side.png")])
+    err = capsys.readouterr().err
+    assert info.value.code == 2 and "--plot" in err and err.count("\n") == 1

@@ -59,3 +59,28 @@ def test_no_pile_in_noise_or_blank():
         measure_repose_photo(rng.integers(0, 255, (200, 300)).astype(np.uint8))
     with pytest.raises(DemcalError, match="no pile"):
         measure_repose_photo(np.full((200, 300), 128, dtype=np.uint8))
+
+
+@pytest.mark.parametrize("sigma", [0.0, 1.0, 2.0, 4.0, 8.0])
+@pytest.mark.parametrize("shape", [(240, 320), (600, 800)])
+def test_noise_images_are_never_measured(shape, sigma):
+    """Noise (smoothed or not) segments into blobs that gave flank angles of 13-67 deg; a blob is
+    not a heap on a plate (the area under its top edge is far from solid), so no angle."""
+    from scipy.ndimage import gaussian_filter
+
+    for seed in range(4):
+        img = np.random.default_rng(seed).random(shape)
+        if sigma:
+            img = gaussian_filter(img, sigma)
+        with pytest.raises(DemcalError, match="no pile found"):
+            measure_repose_photo(img)
+
+
+def test_rough_piles_stay_solid_and_a_missing_flank_says_why():
+    for rough in (0.0, 3.0, 6.0):
+        m = measure_repose_photo(synthetic_photo(32.62, seed=1, edge_roughness_px=rough))
+        assert m.solid_fraction > 0.95 and m.warnings == ()
+    # a pile cut by the image's left border: the left flank has too few points, and says so
+    img = synthetic_photo(32.62, seed=1, centre_col=40.0)
+    m = measure_repose_photo(img)
+    assert not np.isfinite(m.angle_left_deg) and any("left flank: no angle" in w for w in m.warnings)

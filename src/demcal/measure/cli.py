@@ -9,10 +9,31 @@ from typing import Optional
 
 import typer
 
-from demcal.errors import DemcalError
+from demcal.errors import DemcalError, prepare_output_file, warn
 
 app = typer.Typer(name="measure", help="Measure piles: repose angle from particle files.",
                   no_args_is_help=True)
+
+
+def _check_pictures(**paths: Optional[Path]) -> None:
+    """Picture paths writable (folder created) before the measurement is made."""
+    for option, path in paths.items():
+        if path is not None:
+            prepare_output_file(path, field="--" + option.replace("_", "-"), suffixes=(".png",))
+
+
+def _strict_json(data) -> str:
+    """JSON with NaN/inf as null (the measurements' to_dict already does; this is the guard)."""
+    def clean(v):
+        if isinstance(v, float):
+            return v if math.isfinite(v) else None
+        if isinstance(v, dict):
+            return {k: clean(x) for k, x in v.items()}
+        if isinstance(v, (list, tuple)):
+            return [clean(x) for x in v]
+        return v
+
+    return json.dumps(clean(data), indent=2, allow_nan=False)
 
 
 def _fmt(value: float, digits: int = 2) -> str:
@@ -33,6 +54,7 @@ def repose(
     from demcal.measure.io import read_pile
     from demcal.measure.repose import measure_repose_angle
 
+    _check_pictures(plot=plot, height_map=height_map)
     positions, radii = read_pile(file)
     m = measure_repose_angle(positions, radii, plate_z=plate_z, n_sectors=sectors)
     if plot is not None:
@@ -44,7 +66,7 @@ def repose(
 
         plot_height_map(m, height_map, title=f"{file.name}: height map")
     if json_output:
-        typer.echo(json.dumps(m.to_dict(), indent=2))
+        typer.echo(_strict_json(m.to_dict()))
         return
     d = m.directions
     typer.echo(f"repose angle {_fmt(m.angle_deg)} deg (mean of +X {_fmt(m.angle_x_deg)} and +Y {_fmt(m.angle_y_deg)})")
@@ -74,13 +96,19 @@ def repose_photo(
     shades = {"auto": None, "dark": True, "light": False}
     if pile not in shades:
         raise DemcalError(f"must be auto, dark or light, got {pile!r}", field="--pile")
+    _check_pictures(plot=plot)
     m = measure_repose_photo(image, pile_is_dark=shades[pile], base_row=base_row, metres_per_pixel=metres_per_pixel)
+    if not math.isfinite(m.angle_deg):
+        others = "; ".join(m.warnings) or "no flank could be fitted"
+        raise DemcalError(f"no repose angle from {image}: {others}", field="image")
+    for note in m.warnings:
+        warn(note, field="image")
     if plot is not None:
         from demcal.measure.plots import plot_photo_measurement
 
         plot_photo_measurement(m, image, plot)
     if json_output:
-        typer.echo(json.dumps(m.to_dict(), indent=2))
+        typer.echo(_strict_json(m.to_dict()))
         return
     typer.echo(f"repose angle {_fmt(m.angle_deg)} deg (left {_fmt(m.angle_left_deg)}, right {_fmt(m.angle_right_deg)})")
     typer.echo(f"  fit R2: left {_fmt(m.left.r2, 3)} ({m.left.n_points} px), right {_fmt(m.right.r2, 3)} "

@@ -3,14 +3,17 @@
 from __future__ import annotations
 
 import csv
+import io
 import zipfile
 from pathlib import Path
 
 import numpy as np
 
-from demcal.errors import DemcalError
+from demcal.errors import DemcalError, check_input_file, read_text
 
 CSV_COLUMNS = ("x", "y", "z", "radius")
+# Largest radius / median radius accepted in one pile (DEM size ratios of one bulk material: < 10).
+MAX_RADIUS_OVER_MEDIAN = 100.0
 
 
 def read_pile(path) -> tuple[np.ndarray, np.ndarray]:
@@ -21,9 +24,7 @@ def read_pile(path) -> tuple[np.ndarray, np.ndarray]:
     and ``radii`` (N,), or 1-D arrays ``x``, ``y``, ``z``, ``radius``, or a
     ``demcal.dem`` checkpoint (`Simulation.save_checkpoint`; its active spheres).
     """
-    path = Path(path)
-    if not path.is_file():
-        raise DemcalError(f"no such file: {path}; give a .csv or .npz pile file", field="file")
+    path = check_input_file(path, field="file", what=".csv or .npz pile file")
     suffix = path.suffix.lower()
     if suffix == ".csv":
         positions, radii = _read_csv(path)
@@ -33,19 +34,43 @@ def read_pile(path) -> tuple[np.ndarray, np.ndarray]:
         raise DemcalError(f"unknown pile file type {path.suffix!r} ({path}); use .csv or .npz", field="file")
     if positions.shape[0] == 0:
         raise DemcalError(f"{path} holds no particles", field="file")
+    check_pile_values(positions, radii, path)
     return positions, radii
 
 
+def check_pile_values(positions: np.ndarray, radii: np.ndarray, path) -> None:
+    """Finite positions, finite radii > 0, and no radius out of all proportion to the pile.
+
+    The measurement links spheres within twice the largest radius and grids the pile by the
+    median diameter, so one absurd radius (1e300, or 100 x the median) would exhaust the memory
+    instead of giving an angle.
+    """
+    bad = np.nonzero(~np.all(np.isfinite(positions), axis=1))[0]
+    if bad.size:
+        raise DemcalError(f"{path}: particle {int(bad[0]) + 1} has a non-finite position "
+                          f"{positions[bad[0]].tolist()}; every x, y, z must be a number", field="file")
+    bad = np.nonzero(~(np.isfinite(radii) & (radii > 0)))[0]
+    if bad.size:
+        raise DemcalError(f"{path}: particle {int(bad[0]) + 1} has radius {radii[bad[0]]:g}; every radius must be a "
+                          "finite number > 0 (metres)", field="column radius")
+    median = float(np.median(radii))
+    i = int(np.argmax(radii))
+    if radii[i] > MAX_RADIUS_OVER_MEDIAN * median:
+        raise DemcalError(f"{path}: particle {i + 1} has radius {radii[i]:.3g}, {radii[i] / median:.3g} x the median "
+                          f"{median:.3g}; a pile of one material spans far less (at most {MAX_RADIUS_OVER_MEDIAN:g} x "
+                          "here): check that value and the radius column's unit", field="column radius")
+
+
 def _read_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    try:
-        with path.open(newline="", encoding="utf-8-sig") as handle:
-            rows = list(csv.reader(handle))
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DemcalError(f"cannot read {path} as CSV text ({exc})", field="file") from None
+    rows = list(csv.reader(io.StringIO(read_text(path, field="file", what="pile CSV"), newline="")))
     rows = [row for row in rows if any(cell.strip() for cell in row)]
     if not rows:
         raise DemcalError(f"{path} is empty; expected a header x,y,z,radius and one row per sphere", field="file")
     header = [cell.strip().lower() for cell in rows[0]]
+    repeated = sorted({name for name in CSV_COLUMNS if header.count(name) > 1})
+    if repeated:
+        raise DemcalError(f"{path}: the header names {', '.join(repeated)} more than once; which column is meant "
+                          "is ambiguous: keep one", field=f"column {repeated[0]}")
     missing = [name for name in CSV_COLUMNS if name not in header]
     if missing:
         raise DemcalError(
@@ -69,11 +94,14 @@ def _read_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _read_npz(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    if not zipfile.is_zipfile(path):  # numpy would take other bytes for a pickle and suggest allow_pickle
+        raise DemcalError(f"{path} is not an .npz archive (not a zip file); give a pile .npz or .csv", field="file")
     try:
         with np.load(path, allow_pickle=False) as archive:
             arrays = {key: np.asarray(archive[key]) for key in archive.files}
-    except (OSError, ValueError, zipfile.BadZipFile) as exc:
-        raise DemcalError(f"cannot read {path} as an npz archive ({exc})", field="file") from None
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        reason = "it holds Python objects, which a pile file never needs" if "pickle" in str(exc) else exc
+        raise DemcalError(f"cannot read {path} as an npz archive ({reason})", field="file") from None
     try:
         if "positions" in arrays and "radii" in arrays:
             positions = np.asarray(arrays["positions"], dtype=float)

@@ -21,6 +21,11 @@ from demcal.errors import DemcalError
 from demcal.measure.fitting import check_band_rule, robust_line_fit, slope_band, trim_toe
 
 MAX_FIT_POINTS = 600
+# A heap on a plate is solid from its top edge down to the plate: at least this fraction of the area
+# under the top edge must be pile (synthetic piles, rough or not: >= 0.98; blobs in noise images: <= 0.7).
+MIN_SOLID_FRACTION = 0.85
+# A flank fit below this R^2 is not a straight slope: the angle is reported with a warning.
+MIN_FLANK_R2 = 0.9
 
 
 @dataclass(frozen=True, eq=False)
@@ -61,6 +66,8 @@ class PhotoReposeMeasurement:
     image_shape: tuple[int, int]
     metres_per_pixel: float | None = None
     source: str = "<array>"
+    solid_fraction: float = 1.0  # share of the area under the top edge that is pile
+    warnings: tuple[str, ...] = ()
 
     @property
     def pile_height_m(self) -> float | None:
@@ -87,6 +94,8 @@ class PhotoReposeMeasurement:
             "threshold": self.threshold,
             "image_shape": list(self.image_shape),
             "source": self.source,
+            "solid_fraction": self.solid_fraction,
+            "warnings": list(self.warnings),
         }
 
 
@@ -205,8 +214,8 @@ def measure_repose_photo(
     from skimage.filters import gaussian, threshold_otsu
 
     check_band_rule(top_fraction, toe_fraction)
-    if metres_per_pixel is not None and not metres_per_pixel > 0:
-        raise DemcalError(f"must be > 0, got {metres_per_pixel}", field="metres_per_pixel")
+    if metres_per_pixel is not None and not (math.isfinite(metres_per_pixel) and metres_per_pixel > 0):
+        raise DemcalError(f"must be a finite number > 0, got {metres_per_pixel}", field="metres_per_pixel")
     grey, source = load_grey_image(image)
     smooth = gaussian(grey, sigma=smoothing_sigma_px) if smoothing_sigma_px > 0 else grey
     threshold = float(threshold_otsu(smooth))
@@ -237,7 +246,7 @@ def measure_repose_photo(
             base = bottom
     else:
         base = float(base_row)
-        if not 0 < base <= n_rows:
+        if not (math.isfinite(base) and 0 < base <= n_rows):
             raise DemcalError(f"must be a pixel row inside the image (1..{n_rows}), got {base_row}", field="base_row")
     height = base - edge
     height[height < 0] = 0.0
@@ -245,6 +254,13 @@ def measure_repose_photo(
     if not peak >= 4 * toe_min_px:
         raise DemcalError(f"no pile found in {source}: the segmented region is only {peak:.1f} px high",
                           field="image")
+    solid = solid_fraction(mask, edge, base)
+    if solid < MIN_SOLID_FRACTION:
+        raise DemcalError(
+            f"no pile found in {source}: the largest {'dark' if pile_is_dark else 'light'} region is not a heap "
+            f"standing on a plate (only {100 * solid:.0f} % of the area under its top edge belongs to it; a pile "
+            f"fills >= {100 * MIN_SOLID_FRACTION:.0f} %); use a side photo of the pile against a plain background, "
+            "or set pile_is_dark / base_row", field="image")
     weight = np.clip(np.nan_to_num(height) - 0.5 * peak, 0.0, None)
     cols = np.arange(n_cols) + 0.5
     # pile centre: centroid of the profile above half the peak height, weighted by height above it
@@ -257,6 +273,7 @@ def measure_repose_photo(
     right = _fit_flank("right", cols[right_idx] - centre, height[right_idx], **kw)
     left = _fit_flank("left", centre - cols[left_idx], height[left_idx], **kw)
     present = np.nonzero(np.isfinite(height) & (height > 0))[0]
+    notes = tuple(w for f in (left, right) for w in [_flank_warning(f, min_points)] if w)
     return PhotoReposeMeasurement(
         angle_deg=0.5 * (left.angle_deg + right.angle_deg),
         angle_left_deg=left.angle_deg,
@@ -273,4 +290,29 @@ def measure_repose_photo(
         image_shape=(int(n_rows), int(n_cols)),
         metres_per_pixel=metres_per_pixel,
         source=source,
+        solid_fraction=solid,
+        warnings=notes,
     )
+
+
+def solid_fraction(mask: np.ndarray, edge: np.ndarray, base: float) -> float:
+    """Share of the area between the top edge and the base row that the pile region fills."""
+    top = np.ceil(np.nan_to_num(edge, nan=base)).astype(int)
+    bottom = int(math.floor(base))
+    rows = np.arange(mask.shape[0])[:, None]
+    under = (rows >= top[None, :]) & (rows < bottom)
+    total = int(under.sum())
+    return float((mask & under).sum() / total) if total else 0.0
+
+
+def _flank_warning(flank: FlankFit, min_points: int) -> str:
+    """Why a flank has no angle, or why its angle is unreliable; '' when it is fine."""
+    if not math.isfinite(flank.angle_deg):
+        if flank.n_points < min_points:
+            return (f"{flank.side} flank: no angle, only {flank.n_points} edge points in the slope band "
+                    f"(needs {min_points}); photograph the whole flank against a plain background")
+        return f"{flank.side} flank: no angle, the fitted edge does not fall outward (slope {flank.slope:+.3g})"
+    if not flank.r2 >= MIN_FLANK_R2:
+        return (f"{flank.side} flank is not a straight slope (R2 {flank.r2:.2f} < {MIN_FLANK_R2}): its "
+                f"{flank.angle_deg:.1f} deg is unreliable")
+    return ""
