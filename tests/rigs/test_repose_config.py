@@ -177,3 +177,52 @@ def test_rolling_settings_reach_the_rig_simulation(monkeypatch):
     with pytest.raises(_Stop):
         _Run(cfg, seed=0, out_dir=None, progress=None).build()
     assert seen["rolling_model"] == "cdt" and seen["rolling_reversal_cap"] is False
+
+
+@pytest.mark.parametrize(
+    "overrides, field, needle",
+    [
+        ({"rig.lift_speed": math.inf}, "rig.lift_speed", "finite"),
+        ({"materials.tea.density": math.inf}, "materials.tea.density", "finite"),
+        ({"tea_tea_static_friction": math.nan}, "interactions.tea_tea_static_friction", "finite"),
+        ({"phases.fill_time_limit_s": math.inf}, "phases.fill_time_limit_s", "finite"),
+        ({"rig.lift_speed": 50.0}, "rig.lift_speed", "10 m/s"),
+        ({"materials.tea.density": 1e5}, "materials.tea.density", "osmium"),
+        ({"materials.pvc.shear_modulus": 1e13}, "materials.pvc.shear_modulus", "diamond"),
+        ({"phases.rest_time_limit_s": 1e6}, "phases.rest_time_limit_s", "simulated seconds"),
+        ({"solver.dt": 1.0}, "solver.dt", "Rayleigh step"),
+        ({"rig.cylinder_segments": 10**9}, "rig.cylinder_segments", "<= 4096"),
+        ({"tea_tea_static_friction": 11.0}, "interactions.tea_tea_static_friction", "Table 2"),
+        ({"tea_pvc_rolling_friction": 2.0}, "interactions.tea_pvc_rolling_friction", "lever arm"),
+        ({"materials.tea.name": "zz\nshell touch PWNED\n#"}, "materials.tea.name", "a letter, then"),
+        ({"particles.templates.99.mass_rate": 1.0}, "particles.templates.99.mass_rate", "only 3 entries"),
+    ],
+)
+def test_infinite_and_implausible_values_are_refused_with_the_reason(overrides, field, needle):
+    """`gt=0` alone let inf through (an inf density ran a whole study); upper bounds say why."""
+    with pytest.raises(DemcalError) as err:
+        load_repose_config(None, overrides)
+    assert err.value.field == field
+    assert needle in str(err.value)
+    assert "\n" not in str(err.value)
+
+
+def test_empty_keyless_binary_and_directory_tomls_are_errors(tmp_path):
+    """An empty file used to load the paper's full scale (~10^6 spheres) silently."""
+    for name, text in (("empty.toml", ""), ("comments.toml", "# my rig\n"), ("tables.toml", "[rig]\n[solver]\n")):
+        (tmp_path / name).write_text(text)
+        with pytest.raises(DemcalError, match="sets no keys.*repose-quick") as err:
+            load_repose_config(tmp_path / name)
+        assert err.value.field == "config"
+    (tmp_path / "binary.toml").write_bytes(bytes(range(256)) * 4)
+    with pytest.raises(DemcalError, match="binary file"):
+        load_repose_config(tmp_path / "binary.toml")
+    (tmp_path / "latin1.toml").write_bytes("name = 'caf\xe9'\n".encode("latin-1"))
+    with pytest.raises(DemcalError, match="not UTF-8"):
+        load_repose_config(tmp_path / "latin1.toml")
+    (tmp_path / "rig.toml").mkdir()
+    with pytest.raises(DemcalError, match="is a directory"):
+        load_repose_config(tmp_path / "rig.toml")
+    # one key is enough: the rest are the defaults
+    (tmp_path / "one.toml").write_text("[rig]\nlift_speed = 0.1\n")
+    assert load_repose_config(tmp_path / "one.toml").rig.lift_speed == 0.1

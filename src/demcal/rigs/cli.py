@@ -11,6 +11,7 @@ from typing import Optional
 import typer
 from rich.console import Console
 
+from demcal.errors import prepare_output_dir
 from demcal.rigs.repose_config import load_repose_config, parse_override_pairs
 
 
@@ -19,7 +20,7 @@ def repose_command(
     set_: Optional[list[str]] = typer.Option(
         None, "--set", help="override KEY=VALUE: tea_tea_static_friction=0.9, rig.lift_speed=0.1 (repeatable)"
     ),
-    seed: int = typer.Option(0, "--seed", help="random seed (factory placement and engine)"),
+    seed: int = typer.Option(0, "--seed", min=0, help="random seed >= 0 (factory placement and engine)"),
     json_out: bool = typer.Option(False, "--json", help="print the result as JSON on stdout"),
     out: Optional[Path] = typer.Option(None, "--out", help="directory for result.json, pictures, VTU"),
     quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
@@ -28,6 +29,8 @@ def repose_command(
     from demcal.rigs.repose import run_repose_test
 
     cfg = load_repose_config(config, parse_override_pairs(set_))
+    if out is not None:  # before the simulation: an unwritable folder must not cost a finished run
+        prepare_output_dir(out, field="--out")
     _quiet_warp()
     err = Console(stderr=True)
     # Keep stdout for the result: anything the engine prints (Warp banner, module loads) goes to stderr.

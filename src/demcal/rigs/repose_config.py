@@ -24,7 +24,7 @@ from typing import Any, Literal, Mapping
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from demcal.errors import DemcalError
+from demcal.errors import DemcalError, read_text
 
 # The six parameter names of the contract (paper Table 2 / X1..X6) -> dotted config path.
 INTERACTION_PARAMETERS: dict[str, str] = {
@@ -40,23 +40,42 @@ BUILTIN_PRESETS = ("repose-paper", "repose-quick", "repose-tiny")
 
 
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+    # allow_inf_nan=False: `gt=0` alone lets inf through (an inf density ran a whole study before failing).
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, allow_inf_nan=False)
+
+
+def _limit(default: Any = ..., *, why: str, **bounds: Any) -> Any:
+    """A Field with bounds and the reason for them; the reason is part of the error message."""
+    return Field(default, json_schema_extra={"why": why}, **bounds)
+
+
+# Reasons shared by several bounds.
+_SIM_TIME = "simulated seconds; a repose test settles, lifts and rests in a few"
+_LAB_LENGTH = "a lab repose rig is centimetres to decimetres"
+_DENSITY = "kg/m^3; osmium, the densest element, has 22 590"
+_MODULUS = "Pa; diamond, the stiffest solid, has a shear modulus of ~0.5e12"
+_RATE = "kg/s; the paper feeds 55 g at 0.055 kg/s"
+# Material names reach the engine, pictures and exports (LIGGGHTS scripts): a name, not free text.
+MATERIAL_NAME_PATTERN = r"^[A-Za-z][A-Za-z0-9_-]*$"
 
 
 class RigConfig(_Section):
     """The hollow PVC cylinder standing on a horizontal plate (paper section 2.4)."""
 
-    cylinder_inner_diameter_mm: float = Field(100.0, gt=0)
-    cylinder_height_mm: float = Field(200.0, gt=0)
+    cylinder_inner_diameter_mm: float = _limit(100.0, gt=0, le=2000.0, why=_LAB_LENGTH + " (the paper: 100 mm)")
+    cylinder_height_mm: float = _limit(200.0, gt=0, le=5000.0, why=_LAB_LENGTH + " (the paper: 200 mm)")
     # Facets round the circumference; the facets' inner (apothem) radius is the inner radius.
-    cylinder_segments: int = Field(128, ge=12)
+    cylinder_segments: int = _limit(128, ge=12, le=4096, why="more facets do not round the tube any further "
+                                    "for the pile but slow every wall contact search")
     # Rings of facets along the height; 0 -> chosen so facets are at most ~4x taller than wide.
-    cylinder_height_segments: int = Field(0, ge=0)
+    cylinder_height_segments: int = _limit(0, ge=0, le=4096, why="more rings only slow the wall contact search")
     # Square plate, side length; it must hold the whole pile (particles leaving it are lost).
-    plate_size_mm: float = Field(500.0, gt=0)
-    lift_speed: float = Field(0.2, gt=0, description="m/s, cylinder lifting speed (paper 0.2 m/s)")
+    plate_size_mm: float = _limit(500.0, gt=0, le=10000.0, why=_LAB_LENGTH + " (the paper: 500 mm)")
+    lift_speed: float = _limit(0.2, gt=0, le=10.0, description="m/s, cylinder lifting speed (paper 0.2 m/s)",
+                               why="m/s; the paper lifts at 0.2 m/s; a cylinder pulled faster than 10 m/s throws "
+                                   "the particles instead of releasing a pile")
     # The lift ends when the cylinder bottom is this far above the pile top.
-    lift_clearance_mm: float = Field(10.0, ge=0)
+    lift_clearance_mm: float = _limit(10.0, ge=0, le=1000.0, why=_LAB_LENGTH)
 
     @property
     def cylinder_inner_radius(self) -> float:
@@ -70,9 +89,10 @@ class RigConfig(_Section):
 class MaterialConfig(_Section):
     """Intrinsic material parameters (paper Table 2)."""
 
-    name: str
-    density: float = Field(gt=0, description="kg/m^3")
-    shear_modulus: float = Field(gt=0, description="Pa")
+    name: str = _limit(pattern=MATERIAL_NAME_PATTERN, max_length=64,
+                       why="a letter, then letters, digits, '_' or '-' (it names the material in the exports)")
+    density: float = _limit(gt=0, le=22590.0, description="kg/m^3", why=_DENSITY)
+    shear_modulus: float = _limit(gt=0, le=1e12, description="Pa", why=_MODULUS)
     poisson_ratio: float = Field(gt=-1.0, lt=0.5)
 
 
@@ -95,15 +115,23 @@ class MaterialsConfig(_Section):
     pvc: MaterialConfig = Field(default_factory=_pvc)
 
 
+_FRICTION = "calibrated static friction coefficients lie between 0 and ~2, Table 2 has 0.6-1.0"
+_ROLLING = "rolling friction is a lever arm in sphere radii (torque mu_r Fn R): above 1 it leaves the sphere"
+
+
 class InteractionsConfig(_Section):
     """Hertz-Mindlin contact parameters; defaults = middle levels of the paper's Table 2 ranges."""
 
     tea_tea_restitution: float = Field(0.05, gt=0, le=1)  # Table 2: 0.01~0.09
-    tea_tea_static_friction: float = Field(0.9, ge=0)  # Table 2: 0.8~1.0
-    tea_tea_rolling_friction: float = Field(0.105, ge=0)  # Table 2: 0.01~0.2
+    tea_tea_static_friction: float = _limit(0.9, ge=0, le=10.0, why=_FRICTION)  # Table 2: 0.8~1.0
+    tea_tea_rolling_friction: float = _limit(0.105, ge=0, le=1.0, why=_ROLLING)  # Table 2: 0.01~0.2
     tea_pvc_restitution: float = Field(0.105, gt=0, le=1)  # Table 2: 0.01~0.2
-    tea_pvc_static_friction: float = Field(0.7, ge=0)  # Table 2: 0.6~0.8
-    tea_pvc_rolling_friction: float = Field(0.03, ge=0)  # Table 2: 0.01~0.05
+    tea_pvc_static_friction: float = _limit(0.7, ge=0, le=10.0, why=_FRICTION)  # Table 2: 0.6~0.8
+    tea_pvc_rolling_friction: float = _limit(0.03, ge=0, le=1.0, why=_ROLLING)  # Table 2: 0.01~0.05
+
+
+_BOND_STIFFNESS = "N/m^3; Table 3 has 3e9-5e9; 1e16 is a million times stiffer"
+_BOND_STRESS = "Pa; Table 3 has 1.2e9-1.6e9; 1e13 is stronger than any solid"
 
 
 class BondsConfig(_Section):
@@ -115,18 +143,18 @@ class BondsConfig(_Section):
     """
 
     source: Literal["template", "config"] = "template"
-    normal_stiffness_per_area: float = Field(5e9, gt=0, description="N/m^3")
-    shear_stiffness_per_area: float = Field(3e9, gt=0, description="N/m^3")
-    critical_normal_stress: float = Field(1.6e9, gt=0, description="Pa (1.6e3 MPa)")
-    critical_shear_stress: float = Field(1.2e9, gt=0, description="Pa (1.2e3 MPa)")
-    radius_scale: float = Field(1.0, gt=0)
+    normal_stiffness_per_area: float = _limit(5e9, gt=0, le=1e16, description="N/m^3", why=_BOND_STIFFNESS)
+    shear_stiffness_per_area: float = _limit(3e9, gt=0, le=1e16, description="N/m^3", why=_BOND_STIFFNESS)
+    critical_normal_stress: float = _limit(1.6e9, gt=0, le=1e13, description="Pa (1.6e3 MPa)", why=_BOND_STRESS)
+    critical_shear_stress: float = _limit(1.2e9, gt=0, le=1e13, description="Pa (1.2e3 MPa)", why=_BOND_STRESS)
+    radius_scale: float = _limit(1.0, gt=0, le=10.0, why="a bond wider than 10 sphere radii joins non-neighbours")
 
 
 class TemplateStream(_Section):
     """One leaf component generated at its own mass rate (paper section 2.6)."""
 
     name: str
-    mass_rate: float = Field(gt=0, description="kg/s")
+    mass_rate: float = _limit(gt=0, le=100.0, description="kg/s", why=_RATE)
     # A saved template (Template.save npz, or EDEM CSV) instead of the built-in shape.
     file: str | None = None
 
@@ -139,15 +167,18 @@ def _paper_templates() -> list[TemplateStream]:
     ]
 
 
+_PARTICLE_SIZE = "mm; agricultural particles are 0.1-50 mm; 100 mm would not fit a repose cylinder"
+
+
 class SpheresConfig(_Section):
     """Plain spheres instead of leaf templates (glass beads, seeds, benchmarks)."""
 
-    radius_mm: float = Field(1.0, gt=0)
+    radius_mm: float = _limit(1.0, gt=0, le=100.0, why=_PARTICLE_SIZE)
     # "mono": all radius_mm; "uniform": radius_mm +- radius_spread_mm;
     # "normal": mean radius_mm, sd radius_spread_mm, truncated at +-2 sd.
     distribution: Literal["mono", "uniform", "normal"] = "mono"
-    radius_spread_mm: float = Field(0.0, ge=0)
-    mass_rate: float = Field(0.055, gt=0, description="kg/s")
+    radius_spread_mm: float = _limit(0.0, ge=0, le=100.0, why=_PARTICLE_SIZE)
+    mass_rate: float = _limit(0.055, gt=0, le=100.0, description="kg/s", why=_RATE)
 
     @model_validator(mode="after")
     def _spread_keeps_radius_positive(self) -> "SpheresConfig":
@@ -172,10 +203,10 @@ class ParticlesConfig(_Section):
     # "template": each template's own density (coarse templates carry a mass-matched one, so a
     # leaf weighs what the real one does); "material": materials.tea.density for every sphere.
     density_source: Literal["template", "material"] = "template"
-    total_mass_g: float = Field(55.0, gt=0)
+    total_mass_g: float = _limit(55.0, gt=0, le=1e5, why="grams; the paper piles 55 g; 100 kg is no lab test")
     # Template sphere radius and bond-detection (contact) radius (paper section 2.5.2).
-    sphere_radius_mm: float = Field(0.25, gt=0)
-    contact_radius_mm: float = Field(0.3, gt=0)
+    sphere_radius_mm: float = _limit(0.25, gt=0, le=100.0, why=_PARTICLE_SIZE)
+    contact_radius_mm: float = _limit(0.3, gt=0, le=200.0, why=_PARTICLE_SIZE)
     templates: list[TemplateStream] = Field(default_factory=_paper_templates)
     spheres: SpheresConfig = Field(default_factory=SpheresConfig)
 
@@ -212,17 +243,18 @@ class FactoryConfig(_Section):
     region: Literal["plane", "box"] = "plane"
     # Height of the generation plane (bottom of the box) above the cylinder top.
     # Negative values put the plant inside the cylinder, above the fill level.
-    height_above_cylinder_mm: float = 10.0
-    box_height_mm: float = Field(20.0, gt=0)
+    height_above_cylinder_mm: float = _limit(10.0, ge=-10000.0, le=10000.0, why=_LAB_LENGTH)
+    box_height_mm: float = _limit(20.0, gt=0, le=10000.0, why=_LAB_LENGTH)
     # Fraction of the cylinder inner radius that every generated sphere must stay within.
     radius_fraction: float = Field(0.95, gt=0, le=1)
     # "poisson": exponential inter-arrival times per stream; "regular": evenly spaced.
     schedule: Literal["poisson", "regular"] = "poisson"
-    initial_speed: float = Field(0.0, ge=0, description="m/s, downward speed at generation")
-    max_attempts: int = Field(200, ge=1)
+    initial_speed: float = _limit(0.0, ge=0, le=100.0, description="m/s, downward speed at generation",
+                                  why="m/s; particles fed at 100 m/s are shot, not poured")
+    max_attempts: int = _limit(200, ge=1, le=1_000_000, why="placement attempts per particle; more only stalls")
     # Minimum clearance between a new sphere and existing ones, in sphere radii.
-    clearance_radii: float = Field(0.05, ge=0)
-    insert_interval_s: float = Field(0.005, gt=0)
+    clearance_radii: float = _limit(0.05, ge=0, le=100.0, why="in sphere radii")
+    insert_interval_s: float = _limit(0.005, gt=0, le=600.0, why=_SIM_TIME)
 
 
 class PhasesConfig(_Section):
@@ -231,27 +263,30 @@ class PhasesConfig(_Section):
     # "kinetic_energy": kinetic energy per unit particle mass (J/kg) below threshold;
     # "max_speed": the fastest sphere slower than max_speed (m/s).
     criterion: Literal["kinetic_energy", "max_speed"] = "kinetic_energy"
-    kinetic_energy_per_mass: float = Field(1e-4, gt=0, description="J/kg")
-    max_speed: float = Field(0.02, gt=0, description="m/s")
-    check_interval_s: float = Field(0.01, gt=0)
+    kinetic_energy_per_mass: float = _limit(1e-4, gt=0, le=100.0, description="J/kg",
+                                            why="J/kg; 100 J/kg is 14 m/s, no pile at rest")
+    max_speed: float = _limit(0.02, gt=0, le=100.0, description="m/s", why="m/s; a pile at rest moves mm/s")
+    check_interval_s: float = _limit(0.01, gt=0, le=600.0, why=_SIM_TIME)
     # The criterion must hold at this many consecutive checks.
-    hold_checks: int = Field(3, ge=1)
-    fill_time_limit_s: float = Field(3.0, gt=0)
-    settle_min_time_s: float = Field(0.05, ge=0)
-    settle_time_limit_s: float = Field(2.0, gt=0)
+    hold_checks: int = _limit(3, ge=1, le=100_000, why="consecutive checks")
+    fill_time_limit_s: float = _limit(3.0, gt=0, le=600.0, why=_SIM_TIME)
+    settle_min_time_s: float = _limit(0.05, ge=0, le=600.0, why=_SIM_TIME)
+    settle_time_limit_s: float = _limit(2.0, gt=0, le=600.0, why=_SIM_TIME)
     # Extra time allowed beyond (distance / lift_speed) before the lift counts as failed.
-    lift_time_margin_s: float = Field(0.5, ge=0)
-    rest_min_time_s: float = Field(0.1, ge=0)
-    rest_time_limit_s: float = Field(3.0, gt=0)
+    lift_time_margin_s: float = _limit(0.5, ge=0, le=600.0, why=_SIM_TIME)
+    rest_min_time_s: float = _limit(0.1, ge=0, le=600.0, why=_SIM_TIME)
+    rest_time_limit_s: float = _limit(3.0, gt=0, le=600.0, why=_SIM_TIME)
 
 
 class SolverConfig(_Section):
     # Time step, s; None -> rayleigh_fraction of the Rayleigh step (the engine decides).
-    dt: float | None = Field(None, gt=0)
+    dt: float | None = _limit(None, gt=0, le=0.01, why="seconds; DEM steps are micro- to milliseconds; 10 ms "
+                              "exceeds the Rayleigh step of any sphere a repose rig holds; leave dt out for 20 % "
+                              "of the Rayleigh step")
     rayleigh_fraction: float = Field(0.2, gt=0, le=1)
     device: str = "cpu"
     # Contact detection runs on an axis-aligned box around plate and factory.
-    domain_margin_mm: float = Field(20.0, ge=0)
+    domain_margin_mm: float = _limit(20.0, ge=0, le=10000.0, why=_LAB_LENGTH)
     # Rolling friction law (demcal.dem.Simulation): "A" = EDEM type A (torque against each
     # sphere's own spin, lever R_i); "cdt" = LIGGGHTS 3.8 rolling_friction cdt (against the
     # pair's relative spin, lever R*); "C" = type C (elastic-plastic spring-dashpot); "none".
@@ -276,7 +311,7 @@ class OutputConfig(_Section):
     pictures: bool = True
     vtu: bool = True
     # Also write a VTU frame every this many seconds of simulated time (0 -> final state only).
-    vtu_every_s: float = Field(0.0, ge=0)
+    vtu_every_s: float = _limit(0.0, ge=0, le=600.0, why=_SIM_TIME)
 
 
 class ReposeConfig(_Section):
@@ -358,13 +393,62 @@ def _validation_to_demcal(exc: ValidationError) -> DemcalError:
     if msg.startswith("Value error, "):
         msg = msg[len("Value error, ") :]
     kind = err.get("type", "")
+    ctx = err.get("ctx") or {}
+    why = _bound_reason(err.get("loc", ())) if kind in _BOUND_ERRORS else None
+    if kind == "finite_number":
+        msg = "must be a finite number (not inf or nan)"
+    elif kind in _BOUND_WORDS and kind in ctx_keys(ctx):
+        msg = f"must be {_BOUND_WORDS[kind]} {ctx[_BOUND_KEYS[kind]]:g}"
+    elif kind in ("string_pattern_mismatch", "string_too_long") and why:
+        msg = f"must be {why}"
     if kind == "missing":
         msg = "is required but missing; add it to the config"
     elif kind == "extra_forbidden":
         msg = "is not a known setting; check the spelling (see docs/repose.md for the keys)"
     elif "input" in err and kind not in ("model_type",):
         msg = f"{msg}, got {err['input']!r}"
+    if why and kind in ("less_than", "less_than_equal"):  # an upper bound says why it is there
+        msg = f"{msg} ({why})"
     return DemcalError(msg, field=loc or None)
+
+
+_BOUND_ERRORS = {"less_than", "less_than_equal", "string_pattern_mismatch", "string_too_long"}
+_BOUND_WORDS = {"greater_than": ">", "greater_than_equal": ">=", "less_than": "<", "less_than_equal": "<="}
+_BOUND_KEYS = {"greater_than": "gt", "greater_than_equal": "ge", "less_than": "lt", "less_than_equal": "le"}
+
+
+def ctx_keys(ctx: Mapping[str, Any]) -> set[str]:
+    """The error kinds whose bound is present in a pydantic error context."""
+    return {kind for kind, key in _BOUND_KEYS.items() if key in ctx}
+
+
+def _bound_reason(loc) -> str | None:
+    """The ``why`` of the field at ``loc`` (a path of names and list indices) in ReposeConfig."""
+    model: Any = ReposeConfig
+    info = None
+    for part in loc:
+        if isinstance(part, int) or (isinstance(part, str) and part.isdigit()):
+            continue  # a list index: stay on the list's item model
+        fields = getattr(model, "model_fields", None)
+        if not fields or part not in fields:
+            return None
+        info = fields[part]
+        model = _item_model(info.annotation)
+    extra = getattr(info, "json_schema_extra", None)
+    return extra.get("why") if isinstance(extra, dict) else None
+
+
+def _item_model(annotation: Any) -> Any:
+    """The pydantic model inside ``X``, ``list[X]`` or ``X | None`` (else the annotation)."""
+    import typing
+
+    for arg in typing.get_args(annotation) or (annotation,):
+        if isinstance(arg, type) and issubclass(arg, BaseModel):
+            return arg
+        inner = _item_model(arg) if typing.get_args(arg) else None
+        if inner is not None and isinstance(inner, type) and issubclass(inner, BaseModel):
+            return inner
+    return annotation
 
 
 def valid_override_names(base: Mapping[str, Any] | None = None) -> list[str]:
@@ -422,16 +506,27 @@ def _apply_overrides(data: dict[str, Any], overrides: Mapping[str, Any]) -> dict
                 field=key,
             )
         node: Any = data
-        for part in parts[:-1]:
+        for depth, part in enumerate(parts[:-1]):
             if isinstance(node, list):
+                if int(part) >= len(node):
+                    where = ".".join(parts[:depth])
+                    raise DemcalError(
+                        f"there {'is' if len(node) == 1 else 'are'} only {len(node)} entr"
+                        f"{'y' if len(node) == 1 else 'ies'} in {where} (indices 0..{len(node) - 1}), so "
+                        f"{key!r} names none; use an index that exists", field=key)
                 node = node[int(part)]
-            else:
+            elif isinstance(node, dict):
                 node = node.setdefault(part, {})
+            else:
+                raise DemcalError(f"{'.'.join(parts[:depth])} is a value, not a table, so {key!r} cannot be set",
+                                  field=key)
         last = parts[-1]
         if isinstance(node, list):
             node[int(last)] = value
-        else:
+        elif isinstance(node, dict):
             node[last] = value
+        else:
+            raise DemcalError(f"{'.'.join(parts[:-1])} is a value, not a table, so {key!r} cannot be set", field=key)
     return data
 
 
@@ -447,6 +542,9 @@ def _is_list_path(parts: list[str]) -> bool:
 
 def _resolve_path(path: str | Path) -> Path:
     p = Path(path)
+    if p.is_dir():
+        raise DemcalError(f"{str(path)!r} is a directory; give a repose TOML file or a built-in preset "
+                          f"({', '.join(BUILTIN_PRESETS)})", field="config")
     if p.exists():
         return p
     name = p.name.removesuffix(".toml")
@@ -493,11 +591,27 @@ def load_repose_config(
     data: dict[str, Any] = {}
     if path is not None:
         resolved = _resolve_path(path)
+        text = read_text(resolved, field="config", what="repose TOML")
         try:
-            data = tomllib.loads(resolved.read_text())
+            data = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
             raise DemcalError(f"not valid TOML ({exc}); fix the syntax", field=str(path)) from None
+        if not _has_a_value(data):
+            raise DemcalError(
+                f"{str(path)!r} sets no keys. An empty file is not a quick default: it would mean the paper's full "
+                "scale (55 g of 0.25 mm spheres, ~10^6 spheres, days on a CPU). Start from a preset "
+                f"({', '.join(BUILTIN_PRESETS)}: `demcal repose repose-quick`) or copy one and change it",
+                field="config")
     return repose_config_from_dict(data, overrides)
+
+
+def _has_a_value(node: Any) -> bool:
+    """True if the TOML tree sets at least one key to a value (empty tables do not count)."""
+    if isinstance(node, dict):
+        return any(_has_a_value(v) for v in node.values())
+    if isinstance(node, list):
+        return len(node) > 0
+    return True
 
 
 def rayleigh_time_step(radius: float, density: float, shear_modulus: float, poisson_ratio: float) -> float:
