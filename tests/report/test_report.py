@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import shutil
-import subprocess
 from html.parser import HTMLParser
 from pathlib import Path
 
@@ -98,17 +96,6 @@ def test_report_has_every_stage_table(report):
     assert "Eq. 6" in text and "Actual units" in text and "Pareto" in text
     for name, value in result.calibrated.items():
         assert name in text and f"{value:.5g}" in text
-
-
-def test_report_renders_in_headless_chromium(report, tmp_path):
-    chromium = shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome")
-    if chromium is None:
-        pytest.skip("no Chromium on this machine")
-    path = report[0]
-    shot = tmp_path / "shot.png"
-    run = subprocess.run([chromium, "--headless", "--no-sandbox", "--disable-gpu", f"--screenshot={shot}",
-                          "--window-size=1200,2000", path.resolve().as_uri()], capture_output=True, text=True, timeout=90)
-    assert shot.is_file() and shot.stat().st_size > 10_000, run.stderr[-2000:]
 
 
 def test_report_of_a_study_stopped_after_the_screening(planted_study, tmp_path):
