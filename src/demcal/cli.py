@@ -145,7 +145,9 @@ def _run(args: list[str], debug: bool) -> int:
         return 2
     except CLI_ERRORS as exc:  # usage errors: unknown option, bad value, missing argument
         if type(exc).__name__ == "NoArgsIsHelpError" and getattr(exc, "ctx", None) is not None:
-            typer.echo(exc.ctx.get_help(), err=True)  # `demcal lab` alone: the group's help
+            text = exc.ctx.get_help()  # `demcal lab` alone: the group's help (rich prints it itself)
+            if text.strip():
+                typer.echo(text, err=True)
             return 2
         _print_error(_usage_message(exc))
         return int(getattr(exc, "exit_code", 2))

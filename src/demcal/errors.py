@@ -50,11 +50,11 @@ def check_input_file(path: str | Path, *, field: str, what: str = "file") -> Pat
     """``path`` as a Path if it is an existing, readable regular file; else a DemcalError."""
     p = Path(path)
     if p.is_dir():
-        raise DemcalError(f"{p} is a directory, not a {what}; give the path of the {what}", field=field)
+        raise DemcalError(f"{p} is a directory; give the path of the {what} itself", field=field)
     if not p.exists():
-        raise DemcalError(f"no such file: {p}; give the path of a {what}", field=field)
+        raise DemcalError(f"no such file: {p}; check the path of the {what}", field=field)
     if not p.is_file():
-        raise DemcalError(f"{p} is not a regular file; give the path of a {what}", field=field)
+        raise DemcalError(f"{p} is not a regular file; give the path of the {what}", field=field)
     if not os.access(p, os.R_OK):
         raise DemcalError(f"cannot read {p} (permission denied); check its permissions", field=field)
     return p
@@ -68,7 +68,7 @@ def read_text(path: str | Path, *, field: str, what: str = "text file", encoding
     except OSError as exc:
         raise DemcalError(f"cannot read {p} ({one_line(exc.strerror or exc)})", field=field) from None
     if b"\x00" in data[:8192]:
-        raise DemcalError(f"{p} is a binary file, not a {what}; give the {what} itself", field=field)
+        raise DemcalError(f"{p} is a binary file; give the {what} (text) itself", field=field)
     try:
         return data.decode("utf-8-sig" if encoding == "utf-8" else encoding)
     except UnicodeDecodeError as exc:

@@ -49,7 +49,7 @@ def test_unreadable_file(tmp_path):
     bad.write_text("not an image")
     with pytest.raises(DemcalError, match="cannot read"):
         measure_repose_photo(bad)
-    with pytest.raises(DemcalError, match="no such image"):
+    with pytest.raises(DemcalError, match="no such file"):
         measure_repose_photo(tmp_path / "missing.png")
 
 

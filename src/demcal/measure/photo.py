@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from demcal.errors import DemcalError
+from demcal.errors import DemcalError, check_input_file
 from demcal.measure.fitting import check_band_rule, robust_line_fit, slope_band, trim_toe
 
 MAX_FIT_POINTS = 600
@@ -109,9 +109,7 @@ def load_grey_image(image) -> tuple[np.ndarray, str]:
     if isinstance(image, (str, Path)):
         from PIL import Image
 
-        path = Path(image)
-        if not path.is_file():
-            raise DemcalError(f"no such image file: {path}", field="image")
+        path = check_input_file(image, field="image", what="image file (PNG, JPEG, TIFF)")
         try:
             with Image.open(path) as handle:
                 data = np.asarray(handle.convert("RGB") if handle.mode in ("P", "PA", "CMYK", "YCbCr", "LAB", "HSV")
