@@ -133,3 +133,20 @@ def write_atomic(path: str | Path, data: str | bytes) -> Path:
         Path(tmp).unlink(missing_ok=True)
         raise
     return p
+
+
+def strict_json(data, *, indent: int | None = 2) -> str:
+    """JSON text in which a NaN or infinite float is ``null`` (``NaN`` is not JSON; parsers reject it)."""
+    import json
+    import math
+
+    def clean(value):
+        if isinstance(value, float):
+            return value if math.isfinite(value) else None
+        if isinstance(value, dict):
+            return {k: clean(v) for k, v in value.items()}
+        if isinstance(value, (list, tuple)):
+            return [clean(v) for v in value]
+        return value
+
+    return json.dumps(clean(data), indent=indent, allow_nan=False)

@@ -6,7 +6,6 @@ Heavy imports (numpy, scipy) happen inside the commands.
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 from enum import Enum
@@ -18,7 +17,7 @@ from rich.console import Console
 from rich import box
 from rich.table import Table as RichTable
 
-from demcal.errors import DemcalError, prepare_output_file
+from demcal.errors import DemcalError, prepare_output_file, strict_json
 
 app = typer.Typer(name="doe", help="Designed experiments: designs, ANOVA, optimum, verification.",
                   no_args_is_help=True)
@@ -72,17 +71,7 @@ def _finite(value: float, field: str) -> float:
 
 def _echo_json(data) -> None:
     """Strict JSON on stdout: a NaN or inf that reached here is written as null, never as NaN."""
-    typer.echo(json.dumps(_json_safe(data), indent=2, allow_nan=False))
-
-
-def _json_safe(value):
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    return value
+    typer.echo(strict_json(data))
 
 
 # the paper's factor codes (Table 2) and the parameter names the study uses

@@ -5,12 +5,13 @@ The group is exported as ``app``; other lab commands (e.g. ``repose-photo``) joi
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import typer
 from rich.console import Console
 from rich.table import Table as RichTable
+
+from demcal.errors import strict_json
 
 app = typer.Typer(name="lab", help="Lab measurements: density, moduli, Poisson's ratio.", no_args_is_help=True)
 console = Console()
@@ -29,7 +30,7 @@ def properties(
 
     props = properties_from_csv(csv_files)
     if as_json:
-        typer.echo(json.dumps(props.to_dict(), indent=2, allow_nan=False))
+        typer.echo(strict_json(props.to_dict()))
         return
     tab = RichTable(title="Intrinsic properties (mean, sd over repeats)")
     for c in ("property", "mean", "sd", "n", "unit", "equation"):

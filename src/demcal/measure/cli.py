@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 from typing import Optional
 
 import typer
 
-from demcal.errors import DemcalError, prepare_output_file, warn
+from demcal.errors import DemcalError, prepare_output_file, strict_json, warn
 
 app = typer.Typer(name="measure", help="Measure piles: repose angle from particle files.",
                   no_args_is_help=True)
@@ -20,20 +19,6 @@ def _check_pictures(**paths: Optional[Path]) -> None:
     for option, path in paths.items():
         if path is not None:
             prepare_output_file(path, field="--" + option.replace("_", "-"), suffixes=(".png",))
-
-
-def _strict_json(data) -> str:
-    """JSON with NaN/inf as null (the measurements' to_dict already does; this is the guard)."""
-    def clean(v):
-        if isinstance(v, float):
-            return v if math.isfinite(v) else None
-        if isinstance(v, dict):
-            return {k: clean(x) for k, x in v.items()}
-        if isinstance(v, (list, tuple)):
-            return [clean(x) for x in v]
-        return v
-
-    return json.dumps(clean(data), indent=2, allow_nan=False)
 
 
 def _fmt(value: float, digits: int = 2) -> str:
@@ -66,7 +51,7 @@ def repose(
 
         plot_height_map(m, height_map, title=f"{file.name}: height map")
     if json_output:
-        typer.echo(_strict_json(m.to_dict()))
+        typer.echo(strict_json(m.to_dict()))
         return
     d = m.directions
     typer.echo(f"repose angle {_fmt(m.angle_deg)} deg (mean of +X {_fmt(m.angle_x_deg)} and +Y {_fmt(m.angle_y_deg)})")
@@ -108,7 +93,7 @@ def repose_photo(
 
         plot_photo_measurement(m, image, plot)
     if json_output:
-        typer.echo(_strict_json(m.to_dict()))
+        typer.echo(strict_json(m.to_dict()))
         return
     typer.echo(f"repose angle {_fmt(m.angle_deg)} deg (left {_fmt(m.angle_left_deg)}, right {_fmt(m.angle_right_deg)})")
     typer.echo(f"  fit R2: left {_fmt(m.left.r2, 3)} ({m.left.n_points} px), right {_fmt(m.right.r2, 3)} "

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import json
 import sys
 from pathlib import Path
 from typing import Optional
@@ -11,7 +10,7 @@ from typing import Optional
 import typer
 from rich.console import Console
 
-from demcal.errors import prepare_output_dir
+from demcal.errors import prepare_output_dir, strict_json
 from demcal.rigs.repose_config import load_repose_config, parse_override_pairs
 
 
@@ -40,7 +39,7 @@ def repose_command(
         else:
             result = _run_with_progress(cfg, seed, out, err)
     if json_out:
-        typer.echo(json.dumps(result.to_dict(), indent=2))
+        typer.echo(strict_json(result.to_dict()))  # a NaN angle is null, not invalid JSON
         return
     console = Console()
     m = result.measurement
