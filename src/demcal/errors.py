@@ -24,6 +24,10 @@ import warnings
 from pathlib import Path
 
 
+# Largest text input (CSV, TOML) read whole: readings and configs are kilobytes to megabytes.
+MAX_TEXT_BYTES = 256 * 2**20
+
+
 class DemcalError(Exception):
     """A user-fixable problem: bad config, file, column, parameter or time step."""
 
@@ -63,6 +67,10 @@ def check_input_file(path: str | Path, *, field: str, what: str = "file") -> Pat
 def read_text(path: str | Path, *, field: str, what: str = "text file", encoding: str = "utf-8") -> str:
     """The text of a user's file, or one DemcalError (missing, directory, unreadable, binary)."""
     p = check_input_file(path, field=field, what=what)
+    size = p.stat().st_size
+    if size > MAX_TEXT_BYTES:
+        raise DemcalError(f"{p} is {size / 2**20:.0f} MiB; a {what} is far smaller (at most "
+                          f"{MAX_TEXT_BYTES / 2**20:.0f} MiB here): is it the right file?", field=field)
     try:
         data = p.read_bytes()
     except OSError as exc:

@@ -149,6 +149,12 @@ def write_fixtures(d: Path) -> Path:
     (d / "keyless.toml").write_text("# my rig\n[rig]\n[solver]\n")
     (d / "syntax.toml").write_text("[rig\nlift_speed = 0.2\n")
     (d / "mesh.txt").write_text("not a mesh\n")
+    (d / "nan.stl").write_text("solid x\n" + "".join(
+        f"facet normal 0 0 1\nouter loop\nvertex {a}\nvertex {b}\nvertex {c}\nendloop\nendfacet\n"
+        for a, b, c in (("0 0 0", "1 0 0", "nan 1 0"), ("0 0 0", "0 1 0", "0 0 1"), ("1 0 0", "0 1 0", "0 0 1"),
+                        ("0 0 0", "1 0 0", "0 0 1"))) + "endsolid x\n")
+    if not (d / "fifo.csv").exists():
+        os.mkfifo(d / "fifo.csv")
     (d / "pile.txt").write_text("x,y,z,radius\n")
     # lab sheets
     (d / "mass-1e308.csv").write_text(DENSITY + "1,1e308,20,21\n")
@@ -357,6 +363,19 @@ CASES: tuple[Case, ...] = (
     Case("repose-out-is-a-file", _t("repose", "repose-tiny", "--out", "{d}/afile"), "is a file"),
     Case("repose-out-under-a-file", _t("repose", "repose-tiny", "--out", "{d}/afile/run"), "--out"),
     Case("repose-out-unwritable", _t("repose", "repose-tiny", "--out", "/proc/demcal-sweep/run"), "--out"),
+    # sizes that would exhaust the memory or run for hours instead of failing
+    Case("particles-fill-radius-1-um", _t("particles", "fill", MESH, "--radius-mm", "0.001"), "lattice columns"),
+    Case("particles-fill-nan-vertex", _t("particles", "fill", "{d}/nan.stl"), "non-finite coordinates"),
+    Case("doe-design-pb-100000-runs", _t("doe", "design", "pb", "--paper", "--runs", "100000"), "--runs"),
+    Case("doe-design-1e6-centre-points", _t("doe", "design", "bbd", "--paper", "--center", "1000000"), "--center"),
+    Case("measure-1e8-sectors", _t("measure", "repose", "{d}/pile.csv", "--sectors", "100000000"), "--sectors"),
+    Case("repose-1e10-spheres", _t("repose", "repose-paper", "--set", "particles.sphere_radius_mm=0.01", "--set",
+                                   "particles.contact_radius_mm=0.012"), "spheres, more than"),
+    # not files at all
+    Case("lab-fifo", _t("lab", "properties", "{d}/fifo.csv"), "not a regular file"),
+    Case("repose-dev-zero", _t("repose", "/dev/zero"), "not a regular file"),
+    Case("doe-analyze-response-is-a-factor", _t("doe", "analyze", BBD, "--factors", "X2,X3,X5", "--response", "X2"),
+         "also a factor column"),
     # demcal calibrate / study: the study step's (store, study config); only the fallback here
     Case("study-calibrate-binary-toml", _t("calibrate", "{d}/binary.toml", "--dir", "{d}/s1"), "", study_side=True),
     Case("study-calibrate-latin1-toml", _t("calibrate", "{d}/latin1.toml", "--dir", "{d}/s2"), "", study_side=True),

@@ -226,3 +226,11 @@ def test_empty_keyless_binary_and_directory_tomls_are_errors(tmp_path):
     # one key is enough: the rest are the defaults
     (tmp_path / "one.toml").write_text("[rig]\nlift_speed = 0.1\n")
     assert load_repose_config(tmp_path / "one.toml").rig.lift_speed == 0.1
+
+
+def test_a_sphere_count_beyond_one_gpu_is_refused():
+    # the paper's 55 g of 0.25 mm spheres: ~1e6 (the estimate is exact for the paper's radius)
+    assert load_repose_config("repose-paper").estimated_sphere_count() == pytest.approx(9.87e5, rel=0.01)
+    with pytest.raises(DemcalError, match="1.5e\\+10 spheres") as err:
+        load_repose_config("repose-paper", {"particles.sphere_radius_mm": 0.01, "particles.contact_radius_mm": 0.012})
+    assert err.value.field == "particles.total_mass_g"

@@ -119,8 +119,9 @@ def design(
                                           help="NAME=LOW:HIGH,... (actual units; LOW = coded -1)"),
     paper: bool = typer.Option(False, "--paper", help="use the paper's factors: Table 2 (pb, steepest: "
                                "X2,X3,X5) or Table 8 (bbd, ccd)"),
-    runs: Optional[int] = typer.Option(None, "--runs", help="pb: run count (multiple of 4); steepest: path length"),
-    center: Optional[int] = typer.Option(None, "--center", help="centre points (bbd default 5, ccd 6)"),
+    runs: Optional[int] = typer.Option(None, "--runs", min=1, max=1000,
+                                       help="pb: run count (multiple of 4); steepest: path length"),
+    center: Optional[int] = typer.Option(None, "--center", min=0, max=100, help="centre points (bbd default 5, ccd 6)"),
     alpha: str = typer.Option("rotatable", "--alpha", help="ccd axial distance: rotatable, orthogonal, face or a number"),
     effects: Optional[str] = typer.Option(None, "--effects", help="steepest: effect per factor (sign = direction)"),
     steps: Optional[str] = typer.Option(None, "--steps", help="steepest: step per factor, actual units"),
@@ -184,6 +185,9 @@ def _load(file: Path, factors: str, response: str, levels: Levels, bounds: Optio
     from demcal.doe.table import read_table, table_design
 
     table = read_table(file)
+    if response in _labels(factors):
+        raise DemcalError(f"{response!r} is also a factor column; the response is the measured column "
+                          "(e.g. angle)", field="--response")
     td = table_design(table, _labels(factors), levels=levels.value,
                       bounds=parse_bounds(bounds) if bounds else None)
     y = table.column(response)
@@ -289,9 +293,9 @@ def optimize(
     model: ModelKind = typer.Option(ModelKind.quadratic, "--model", help="linear, 2fi or quadratic"),
     levels: Levels = typer.Option(Levels.auto, "--levels", help="coded, actual or auto"),
     bounds: Optional[str] = typer.Option(None, "--bounds", help="NAME=LOW:HIGH,... coded -1/+1 in actual units"),
-    starts: int = typer.Option(40, "--starts", min=0, help="random starting points besides the design points"),
+    starts: int = typer.Option(40, "--starts", min=0, max=10000, help="random starting points besides the design points"),
     seed: int = typer.Option(0, "--seed", min=0, help="seed of the random starting points"),
-    n_future: int = typer.Option(1, "--confirmation-runs", min=1,
+    n_future: int = typer.Option(1, "--confirmation-runs", min=1, max=10000,
                                  help="the prediction interval covers the mean of this many runs"),
     as_json: bool = typer.Option(False, "--json", help="print JSON instead of tables"),
 ) -> None:

@@ -29,6 +29,9 @@ from demcal.particles.template import (
 )
 
 LATTICES = ("hexagonal", "square")
+# Lattice columns (rays cast through the mesh) a fill may use: the paper's largest leaf at 0.25 mm
+# needs ~1e4; 4e6 means millions of spheres and minutes of ray casting.
+MAX_LATTICE_COLUMNS = 4e6
 
 
 def load_mesh(path: str | Path, mesh_unit: str = "mm") -> trimesh.Trimesh:
@@ -40,7 +43,7 @@ def load_mesh(path: str | Path, mesh_unit: str = "mm") -> trimesh.Trimesh:
     if suffix == ".stl":
         _check_stl(path)
     try:
-        loaded = trimesh.load(path, force="mesh", process=True)
+        loaded = trimesh.load(path, force="mesh", process=False)  # processing would drop NaN vertices
     except Exception as exc:  # noqa: BLE001 - unreadable file is a user error
         # the loader's own words only when they are about the file (not e.g. a missing optional module)
         reason = "" if isinstance(exc, ImportError) else f": {one_line(exc)[:200]}"
@@ -49,7 +52,12 @@ def load_mesh(path: str | Path, mesh_unit: str = "mm") -> trimesh.Trimesh:
     if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
         raise DemcalError(f"'{path}' holds no triangles (empty mesh); export the scan's surface",
                           field="mesh_path")
+    if not np.all(np.isfinite(loaded.vertices)):
+        bad = int((~np.isfinite(loaded.vertices).all(axis=1)).sum())
+        raise DemcalError(f"'{path}' has {bad} vertices with non-finite coordinates (NaN or inf); export the scan "
+                          "again", field="mesh_path")
     mesh = loaded.copy()
+    mesh.process()  # merge duplicate vertices, as trimesh.load(process=True) would
     mesh.apply_scale(_unit_scale(mesh_unit, "mesh_unit"))
     return mesh
 
@@ -108,6 +116,12 @@ def lattice_columns(lower: np.ndarray, upper: np.ndarray, radius: float, origin:
                     lattice: str) -> tuple[np.ndarray, np.ndarray]:
     """Column positions (k, 2) in xy covering [lower, upper] and their layer type (0 = A, 1 = B)."""
     d = 2.0 * radius
+    n_columns = (2 if lattice == "hexagonal" else 1) * float(np.prod((np.asarray(upper[:2]) - lower[:2]) / d + 4))
+    if not n_columns <= MAX_LATTICE_COLUMNS:
+        size = np.round((np.asarray(upper[:2]) - lower[:2]) * 1e3, 3).tolist()
+        raise DemcalError(f"spheres of radius {radius * 1e3:g} mm over {size} mm need {n_columns:.3g} lattice columns "
+                          f"(at most {MAX_LATTICE_COLUMNS:.0e}): the template would hold millions of spheres; use a "
+                          "larger radius (the paper: 0.25 mm) or check the mesh unit", field="sphere_radius")
     if lattice == "square":
         ix = np.arange(np.floor((lower[0] - origin[0]) / d) - 1, np.ceil((upper[0] - origin[0]) / d) + 2)
         iy = np.arange(np.floor((lower[1] - origin[1]) / d) - 1, np.ceil((upper[1] - origin[1]) / d) + 2)

@@ -37,6 +37,8 @@ INTERACTION_PARAMETERS: dict[str, str] = {
 }
 
 BUILTIN_PRESETS = ("repose-paper", "repose-quick", "repose-tiny")
+# Spheres one repose run may hold (the paper: ~1e6); beyond this no single GPU's memory suffices.
+MAX_SPHERES = 5e7
 
 
 class _Section(BaseModel):
@@ -347,6 +349,14 @@ class ReposeConfig(_Section):
                 f"the plate ({rig.plate_size_mm:g} mm) must be wider than the cylinder "
                 f"({rig.cylinder_inner_diameter_mm:g} mm) so the pile can spread",
             )
+        spheres = self.estimated_sphere_count()
+        if spheres > MAX_SPHERES:
+            raise _FieldError(
+                "particles.total_mass_g",
+                f"{p.total_mass_g:g} g of spheres of radius {self.smallest_sphere_radius_mm():g} mm is ~{spheres:.2g} "
+                f"spheres, more than {MAX_SPHERES:.0e} (beyond one GPU's memory; the paper's 55 g of 0.25 mm "
+                "spheres is ~1e6): lower the mass or use larger spheres",
+            )
         largest = self.largest_sphere_radius_mm()
         if rig.cylinder_inner_diameter_mm < 4 * largest:
             raise _FieldError(
@@ -361,6 +371,19 @@ class ReposeConfig(_Section):
                 f"use a value >= -{rig.cylinder_height_mm:g}",
             )
         return self
+
+    def smallest_sphere_radius_mm(self) -> float:
+        if self.particles.kind == "spheres":
+            return self.particles.spheres.radius_bounds()[0] * 1e3
+        return self.particles.sphere_radius_mm
+
+    def estimated_sphere_count(self) -> float:
+        """Total mass over the mass of the smallest sphere at the material density: exact for plain
+        spheres and for templates at or below the paper's 0.25 mm; coarser templates carry a lower,
+        mass-matched density and hold several times more (repose-quick: 350 estimated, ~2900 built)."""
+        r = self.smallest_sphere_radius_mm() * 1e-3
+        # sphere mass m = rho 4/3 pi r^3
+        return self.particles.total_mass / (self.materials.tea.density * 4.0 / 3.0 * math.pi * r**3)
 
     def largest_sphere_radius_mm(self) -> float:
         if self.particles.kind == "spheres":
