@@ -234,3 +234,18 @@ def test_a_sphere_count_beyond_one_gpu_is_refused():
     with pytest.raises(DemcalError, match="1.5e\\+10 spheres") as err:
         load_repose_config("repose-paper", {"particles.sphere_radius_mm": 0.01, "particles.contact_radius_mm": 0.012})
     assert err.value.field == "particles.total_mass_g"
+
+
+def test_an_override_the_particle_kind_ignores_is_a_warning():
+    from demcal.errors import DemcalWarning
+
+    # repose-tiny pours plain spheres: a template file set on it would silently change nothing
+    with pytest.warns(DemcalWarning, match="particles.templates.0.file: has no effect.*'spheres'"):
+        load_repose_config("repose-tiny", {"particles.templates.0.file": "leaf.npz"})
+    with pytest.warns(DemcalWarning, match="particles.spheres.radius_mm: has no effect"):
+        load_repose_config("repose-quick", {"particles.spheres.radius_mm": 2.0})
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DemcalWarning)
+        load_repose_config("repose-tiny", {"particles.spheres.radius_mm": 1.5, "tea_tea_static_friction": 0.5})

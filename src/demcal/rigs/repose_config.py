@@ -24,7 +24,7 @@ from typing import Any, Literal, Mapping
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from demcal.errors import DemcalError, read_text
+from demcal.errors import DemcalError, read_text, warn
 
 # The six parameter names of the contract (paper Table 2 / X1..X6) -> dotted config path.
 INTERACTION_PARAMETERS: dict[str, str] = {
@@ -598,9 +598,27 @@ def repose_config_from_dict(data: Mapping[str, Any], overrides: Mapping[str, Any
     merged = deep_merge(ReposeConfig().model_dump(mode="python"), copy.deepcopy(dict(data)))
     merged = _apply_overrides(merged, overrides or {})
     try:
-        return ReposeConfig.model_validate(merged)
+        config = ReposeConfig.model_validate(merged)
     except ValidationError as exc:
         raise _validation_to_demcal(exc) from None
+    _warn_unused_overrides(config, overrides or {})
+    return config
+
+
+# Settings that only one particle kind reads.
+_KIND_ONLY = {"templates": ("particles.templates", "particles.sphere_radius_mm", "particles.contact_radius_mm",
+                            "particles.density_source", "bonds."),
+              "spheres": ("particles.spheres",)}
+
+
+def _warn_unused_overrides(config: ReposeConfig, overrides: Mapping[str, Any]) -> None:
+    """An override of a setting the chosen particle kind ignores changes nothing: say so."""
+    for key in overrides:
+        path = INTERACTION_PARAMETERS.get(key, key)
+        for kind, prefixes in _KIND_ONLY.items():
+            if config.particles.kind != kind and path.startswith(prefixes):
+                warn(f"has no effect: particles.kind = {config.particles.kind!r} does not read it "
+                     f"(it is a setting of kind {kind!r})", field=key)
 
 
 def load_repose_config(
