@@ -2,17 +2,23 @@
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 from typing import Optional
 
 import typer
 
-from demcal.errors import DemcalError
+from demcal.errors import DemcalError, prepare_output_file, strict_json, warn
 
 app = typer.Typer(name="measure", help="Measure piles: repose angle from particle files.",
                   no_args_is_help=True)
+
+
+def _check_pictures(**paths: Optional[Path]) -> None:
+    """Picture paths writable (folder created) before the measurement is made."""
+    for option, path in paths.items():
+        if path is not None:
+            prepare_output_file(path, field="--" + option.replace("_", "-"), suffixes=(".png",))
 
 
 def _fmt(value: float, digits: int = 2) -> str:
@@ -24,7 +30,7 @@ def repose(
     file: Path = typer.Argument(..., help="pile file: .csv with columns x, y, z, radius (m), or .npz "
                                           "with positions (N,3) and radii (N,)"),
     json_output: bool = typer.Option(False, "--json", help="print the measurement as JSON"),
-    sectors: int = typer.Option(36, "--sectors", help="number of azimuthal sectors for the all-round angle"),
+    sectors: int = typer.Option(36, "--sectors", min=4, max=3600, help="number of azimuthal sectors for the all-round angle"),
     plot: Optional[Path] = typer.Option(None, "--plot", help="write a side-view PNG (envelopes, lines, angles)"),
     height_map: Optional[Path] = typer.Option(None, "--height-map", help="write a top-view height-map PNG"),
     plate_z: float = typer.Option(0.0, "--plate-z", help="height of the plate surface (m)"),
@@ -33,6 +39,7 @@ def repose(
     from demcal.measure.io import read_pile
     from demcal.measure.repose import measure_repose_angle
 
+    _check_pictures(plot=plot, height_map=height_map)
     positions, radii = read_pile(file)
     m = measure_repose_angle(positions, radii, plate_z=plate_z, n_sectors=sectors)
     if plot is not None:
@@ -44,7 +51,7 @@ def repose(
 
         plot_height_map(m, height_map, title=f"{file.name}: height map")
     if json_output:
-        typer.echo(json.dumps(m.to_dict(), indent=2))
+        typer.echo(strict_json(m.to_dict()))
         return
     d = m.directions
     typer.echo(f"repose angle {_fmt(m.angle_deg)} deg (mean of +X {_fmt(m.angle_x_deg)} and +Y {_fmt(m.angle_y_deg)})")
@@ -74,13 +81,19 @@ def repose_photo(
     shades = {"auto": None, "dark": True, "light": False}
     if pile not in shades:
         raise DemcalError(f"must be auto, dark or light, got {pile!r}", field="--pile")
+    _check_pictures(plot=plot)
     m = measure_repose_photo(image, pile_is_dark=shades[pile], base_row=base_row, metres_per_pixel=metres_per_pixel)
+    if not math.isfinite(m.angle_deg):
+        others = "; ".join(m.warnings) or "no flank could be fitted"
+        raise DemcalError(f"no repose angle from {image}: {others}", field="image")
+    for note in m.warnings:
+        warn(note, field="image")
     if plot is not None:
         from demcal.measure.plots import plot_photo_measurement
 
         plot_photo_measurement(m, image, plot)
     if json_output:
-        typer.echo(json.dumps(m.to_dict(), indent=2))
+        typer.echo(strict_json(m.to_dict()))
         return
     typer.echo(f"repose angle {_fmt(m.angle_deg)} deg (left {_fmt(m.angle_left_deg)}, right {_fmt(m.angle_right_deg)})")
     typer.echo(f"  fit R2: left {_fmt(m.left.r2, 3)} ({m.left.n_points} px), right {_fmt(m.right.r2, 3)} "
