@@ -81,3 +81,16 @@ def write_toml(data: dict, path: Path) -> Path:
     return path
 
 
+
+
+def run_demcal(capsys, *args) -> tuple[int, str, str]:
+    """`demcal ARGS` in this process through the console entry point: (exit code, stdout, stderr)."""
+    import pytest
+
+    from demcal.cli import main
+
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as info:
+        main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    return info.value.code, out, err

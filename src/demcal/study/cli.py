@@ -41,6 +41,9 @@ def calibrate(
 
     simulation_context(cfg)  # the rig is validated too before anything is printed or started
     study_dir = study_dir if study_dir is not None else Path.cwd() / f"study-{cfg.study.name}"
+    from demcal.study.preflight import prepare_study
+
+    held = prepare_study(study_dir, dask=dask)  # --dask, --dir writable, the lock, the store: before any output
     console = Console(stderr=True)
     start = time.perf_counter()
     log = (lambda message: print(message, flush=True)) if quiet else (lambda message: console.print(message, highlight=False))
@@ -51,6 +54,8 @@ def calibrate(
         console.print(f"interrupted; finished runs are kept in {study_dir / 'study.sqlite'}: "
                       "run the same command again to resume", highlight=False)
         raise typer.Exit(130) from None
+    finally:
+        held.release()
     elapsed = time.perf_counter() - start
     values = ", ".join(f"{k} = {v:.4g}" for k, v in result.calibrated.items())
     test = result.verification["test"]
@@ -62,13 +67,11 @@ def calibrate(
 @study_app.command("status")
 def status(study_dir: Path = typer.Argument(..., help="Study directory.")) -> None:
     """Where a study stands: runs per stage and status, stage decisions, in-flight runs."""
-    from demcal.study.store import STORE_NAME, StudyStore
+    from demcal.study.lock import describe_lock
+    from demcal.study.store import StudyStore
 
-    if not (study_dir / STORE_NAME).is_file():
-        raise DemcalError(f"{study_dir} holds no study ({STORE_NAME} missing); give the --dir of a `demcal calibrate` run",
-                          field="DIR")
     console = Console()
-    with StudyStore(study_dir) as store:
+    with StudyStore(study_dir, read_only=True) as store:  # never writes; damage is one line
         counts = store.counts()
         stages = {s["name"]: s for s in store.stages()}
         runs = store.runs()
@@ -93,15 +96,28 @@ def status(study_dir: Path = typer.Argument(..., help="Study directory.")) -> No
     if finished:
         last = _dt.datetime.fromtimestamp(max(finished)).strftime("%Y-%m-%d %H:%M:%S")
         console.print(f"{len(runs)} runs in the store; last finished {last}", highlight=False)
+    console.print(describe_lock(study_dir), highlight=False)
 
 
 @study_app.command("report")
 def report(study_dir: Path = typer.Argument(..., help="Study directory.")) -> None:
     """(Re)build report.html and the exports of a study from its store."""
     from demcal.report import build_report
+    from demcal.study.store import StudyStore
 
+    StudyStore(study_dir, read_only=True).close()  # a damaged store is one line, before anything is written
     path = build_report(study_dir)
     typer.echo(str(path))
+
+
+@study_app.command("rebuild")
+def rebuild(study_dir: Path = typer.Argument(..., help="Study directory."),
+            force: bool = typer.Option(False, "--force", help="Rebuild even an intact store (it is kept).")) -> None:
+    """Recover a damaged study store from the run folders' manifests (the damaged file is kept)."""
+    from demcal.study.rebuild import rebuild_store
+
+    for line in rebuild_store(study_dir, force=force).lines():
+        typer.echo(line)
 
 
 def _stage_summary(stage: str, payload: dict | None) -> str:

@@ -36,6 +36,7 @@ from demcal.study.stages import (
     run_identity,
     select_significant,
 )
+from demcal.study.manifest import write_run_manifest
 from demcal.study.store import StudyStore
 
 Log = Callable[[str], None]
@@ -261,6 +262,7 @@ class Study:
 
         def on_done(task: dict[str, Any], outcome: dict[str, Any]) -> None:
             if outcome["ok"]:
+                write_run_manifest(task, outcome, context_hash=self.context_hash)  # the store's backup (rebuild)
                 self.store.record_finished(task["run_id"], result=outcome["result"], started_at=outcome["started_at"],
                                            finished_at=outcome["finished_at"], wall_time_s=outcome["wall_time_s"],
                                            engine_version=outcome["engine_version"], host=outcome["host"])
