@@ -13,8 +13,8 @@ Each case runs `demcal.cli.main(args)` in a fresh folder and is classified:
 - ``silent wrong``: exit 0 without the expected warning (a wrong or meaningless result);
 - ``unclear``: any other outcome (wrong words, several lines, partial output).
 
-Study-side cases (`demcal calibrate` / `demcal study`) are recorded apart: their store and config
-checks belong to the study rewrite; here only the top-level fallback keeps them to one line.
+The study cases (`demcal calibrate`, `demcal study status|report|rebuild`) are held to the same rule:
+bad study TOMLs, --dask and --dir values, non-finite configs, and each kind of store damage.
 """
 
 from __future__ import annotations
@@ -45,7 +45,6 @@ class Case:
     needle: str                    # words the error / warning line must contain
     expect: str = "error"          # "error" or "warning"
     absent: tuple[str, ...] = ()   # outputs that must not exist afterwards (no partial output)
-    study_side: bool = False       # store / study config: the study developer's next step
 
     def argv(self, d: Path) -> list[str]:
         return [a.replace("{d}", str(d)) for a in self.args]
@@ -376,21 +375,128 @@ CASES: tuple[Case, ...] = (
     Case("repose-dev-zero", _t("repose", "/dev/zero"), "not a regular file"),
     Case("doe-analyze-response-is-a-factor", _t("doe", "analyze", BBD, "--factors", "X2,X3,X5", "--response", "X2"),
          "also a factor column"),
-    # demcal calibrate / study: the study step's (store, study config); only the fallback here
-    Case("study-calibrate-binary-toml", _t("calibrate", "{d}/binary.toml", "--dir", "{d}/s1"), "", study_side=True),
-    Case("study-calibrate-latin1-toml", _t("calibrate", "{d}/latin1.toml", "--dir", "{d}/s2"), "", study_side=True),
-    Case("study-calibrate-directory-toml", _t("calibrate", "{d}/folder.toml", "--dir", "{d}/s3"), "",
-         study_side=True),
-    Case("study-calibrate-dask-not-a-url", _t("calibrate", "--dask", "not a url", "--dir", "{d}/s4", "--quiet"), "",
-         study_side=True),
-    Case("study-status-random-bytes-store", _t("study", "status", "{d}/damaged"), "", study_side=True),
-    Case("study-report-random-bytes-store", _t("study", "report", "{d}/damaged"), "", study_side=True),
+    # demcal calibrate: the study config, the options, the study folder, all before any run
+    Case("study-calibrate-binary-toml", _t("calibrate", "{d}/binary.toml", "--dir", "{d}/s1"), "binary file",
+         absent=("{d}/s1",)),
+    Case("study-calibrate-latin1-toml", _t("calibrate", "{d}/latin1.toml", "--dir", "{d}/s2"), "not UTF-8",
+         absent=("{d}/s2",)),
+    Case("study-calibrate-directory-toml", _t("calibrate", "{d}/folder.toml", "--dir", "{d}/s3"), "is a directory",
+         absent=("{d}/s3",)),
+    Case("study-calibrate-missing-toml", _t("calibrate", "{d}/missing.toml", "--dir", "{d}/s3"), "does not exist",
+         absent=("{d}/s3",)),
+    Case("study-calibrate-dask-not-a-url", _t("calibrate", "--dask", "not a url", "--dir", "{d}/s4", "--quiet"),
+         "--dask: 'not a url' is not HOST:PORT", absent=("{d}/s4",)),
+    Case("study-calibrate-dask-http", _t("calibrate", "{d}/study.toml", "--dask", "http://host:8786", "--dir",
+                                         "{d}/s4"), "unknown scheme", absent=("{d}/s4",)),
+    Case("study-calibrate-dask-port", _t("calibrate", "{d}/study.toml", "--dask", "tcp://host:99999", "--dir",
+                                         "{d}/s4"), "port '99999'", absent=("{d}/s4",)),
+    Case("study-calibrate-dask-host", _t("calibrate", "{d}/study.toml", "--dask", "tcp://a host:8786", "--dir",
+                                         "{d}/s4"), "not a host name", absent=("{d}/s4",)),
+    Case("study-calibrate-dir-is-a-file", _t("calibrate", "{d}/study.toml", "--dir", "{d}/afile"), "--dir"),
+    Case("study-calibrate-dir-under-a-file", _t("calibrate", "{d}/study.toml", "--dir", "{d}/afile/sub"), "is a file"),
+    Case("study-calibrate-dir-unwritable", _t("calibrate", "{d}/study.toml", "--dir", "/proc/demcal-sweep/s"),
+         "cannot write"),
+    Case("study-calibrate-density-inf", _t("calibrate", "{d}/density-inf.toml", "--dir", "{d}/s5"),
+         "materials.tea.density_kg_m3: Input should be a finite number", absent=("{d}/s5",)),
+    Case("study-calibrate-density-1e9", _t("calibrate", "{d}/density-1e9.toml", "--dir", "{d}/s5"), "osmium",
+         absent=("{d}/s5",)),
+    Case("study-calibrate-target-nan", _t("calibrate", "{d}/target-nan.toml", "--dir", "{d}/s5"),
+         "target.angle_deg: Input should be a finite number", absent=("{d}/s5",)),
+    Case("study-calibrate-replicates-inf", _t("calibrate", "{d}/replicates-inf.toml", "--dir", "{d}/s5"),
+         "finite number", absent=("{d}/s5",)),
+    Case("study-calibrate-step-size-inf", _t("calibrate", "{d}/step-inf.toml", "--dir", "{d}/s5"),
+         "steepest_ascent.step_sizes", absent=("{d}/s5",)),
+    Case("study-calibrate-material-name-injection", _t("calibrate", "{d}/material-injection.toml", "--dir",
+                                                       "{d}/s5"), "not a valid material name", absent=("{d}/s5",)),
+    Case("study-calibrate-particle-material-name", _t("calibrate", "{d}/particle-material.toml", "--dir", "{d}/s5"),
+         "study.particle_material", absent=("{d}/s5",)),
+    Case("study-calibrate-damaged-store", _t("calibrate", "{d}/study.toml", "--dir", "{d}/mid-way", "--quiet"),
+         "is damaged"),
+    Case("study-calibrate-store-lost-runs-kept", _t("calibrate", "{d}/study.toml", "--dir", "{d}/zero-with-runs"),
+         "this is not a new study"),
+    # demcal study status / report / rebuild
+    Case("study-status-random-bytes-store", _t("study", "status", "{d}/damaged"), "not an SQLite database"),
+    Case("study-report-random-bytes-store", _t("study", "report", "{d}/damaged"), "not an SQLite database"),
+    Case("study-status-truncated-store", _t("study", "status", "{d}/truncated"), "truncated"),
+    Case("study-report-truncated-store", _t("study", "report", "{d}/truncated"), "truncated"),
+    Case("study-status-damaged-mid-way", _t("study", "status", "{d}/mid-way"), "is damaged (PRAGMA quick_check: Page"),
+    Case("study-status-overwritten-store", _t("study", "status", "{d}/overwritten"), "overwritten"),
+    Case("study-status-zero-byte-store-with-runs", _t("study", "status", "{d}/zero-with-runs"), "is empty, but"),
+    Case("study-status-another-database", _t("study", "status", "{d}/foreign"), "not a demcal study store"),
+    Case("study-status-no-study", _t("study", "status", "{d}/outdir"), "holds no study"),
+    Case("study-report-no-study", _t("study", "report", "{d}/outdir"), "holds no study"),
+    Case("study-rebuild-intact-store", _t("study", "rebuild", "{d}/intact"), "is intact"),
+    Case("study-rebuild-no-study", _t("study", "rebuild", "{d}/outdir"), "holds no study"),
+    Case("study-rebuild-a-file", _t("study", "rebuild", "{d}/afile"), "is not a folder"),
 )
 
 
+def _study_toml(material: str = "tea", density: str = "851.4", target: str = "angle_deg = 32.62",
+                extra: str = "", particle: str = "") -> str:
+    factors = "".join(f'\n[[factors]]\nname = "{n}"\nlow = {lo}\nhigh = {hi}\n' for n, lo, hi in (
+        ("tea_tea_restitution", 0.01, 0.09), ("tea_tea_static_friction", 0.8, 1.0),
+        ("tea_tea_rolling_friction", 0.01, 0.2), ("tea_pvc_restitution", 0.01, 0.2),
+        ("tea_pvc_static_friction", 0.6, 0.8), ("tea_pvc_rolling_friction", 0.01, 0.05)))
+    return (f'runner = "demcal.study.runners:planted_response"\n\n[study]\nname = "sweep"\n{particle}\n'
+            f'[materials.{material}]\ndensity_kg_m3 = {density}\nshear_modulus_pa = 3.3e6\npoisson_ratio = 0.4\n\n'
+            '[materials.pvc]\ndensity_kg_m3 = 1200.0\nshear_modulus_pa = 1.8e10\npoisson_ratio = 0.45\n\n'
+            f'[target]\n{target}\n{extra}{factors}')
+
+
+def _fake_store(directory: Path, runs: int = 40) -> None:
+    """A genuine study store with runs, a stage and meta rows (and their run folders)."""
+    from demcal.study.store import StudyStore
+
+    with StudyStore(directory) as store:
+        for i in range(runs):
+            run_id = f"{i:04d}" + "ab" * 14
+            store.mark_queued(run_id, stage="screening", point=i + 1, replicate=0, param_hash="h" * 64,
+                              params={"tea_tea_static_friction": 0.8 + i / 1000}, seed=i,
+                              out_dir=f"runs/screening/p{i + 1:03d}-r0-{run_id[:8]}")
+            store.record_finished(run_id, result={"angle_deg": 30.0 + i / 10, "note": "x" * 200},
+                                  started_at=1.0 + i, finished_at=2.0 + i, wall_time_s=1.0, engine_version="e",
+                                  host="h")
+            (directory / "runs" / "screening" / f"p{i + 1:03d}-r0-{run_id[:8]}").mkdir(parents=True, exist_ok=True)
+        store.save_stage("screening", 0, "done", {"significant": ["tea_tea_static_friction"], "runs": []})
+        store.set_meta("status", "running")
+
+
 def add_study_fixtures(d: Path) -> None:
+    import random
+    import shutil
+    import sqlite3
+    from contextlib import closing
+
     (d / "damaged").mkdir(exist_ok=True)
     (d / "damaged" / "study.sqlite").write_bytes(JUNK)
+    (d / "study.toml").write_text(_study_toml())
+    (d / "density-inf.toml").write_text(_study_toml(density="inf"))
+    (d / "density-1e9.toml").write_text(_study_toml(density="1e9"))
+    (d / "target-nan.toml").write_text(_study_toml(target="angle_deg = nan"))
+    (d / "replicates-inf.toml").write_text(_study_toml(target="replicates_deg = [32.1, inf, 33.0]"))
+    (d / "step-inf.toml").write_text(_study_toml(extra="\n[steepest_ascent]\nstep_sizes = {tea_tea_static_friction = inf}\n"))
+    (d / "material-injection.toml").write_text(_study_toml(material='"zz\\nshell touch PWNED\\n#"'))
+    (d / "particle-material.toml").write_text(_study_toml(particle='particle_material = "tea leaf"'))
+    intact = d / "intact"
+    if not intact.exists():
+        _fake_store(intact)
+        with closing(sqlite3.connect(intact / "study.sqlite", isolation_level=None)) as conn:
+            conn.execute("VACUUM")  # no free pages: damage below lands on records
+    for name in ("truncated", "mid-way", "overwritten", "zero-with-runs", "foreign"):
+        if not (d / name).exists():
+            shutil.copytree(intact, d / name)
+    store = lambda name: d / name / "study.sqlite"  # noqa: E731
+    size = store("intact").stat().st_size
+    os.truncate(store("truncated"), size // 2)
+    data = bytearray(store("intact").read_bytes())
+    page = size // 4096 // 2
+    data[page * 4096:(page + 1) * 4096] = bytes(random.Random(3).randrange(256) for _ in range(4096))
+    store("mid-way").write_bytes(bytes(data))
+    store("overwritten").write_text("sample,mass_g\n1,1.15\n")
+    store("zero-with-runs").write_bytes(b"")
+    store("foreign").unlink()
+    with closing(sqlite3.connect(store("foreign"))) as conn, conn:
+        conn.execute("CREATE TABLE readings (mass_g REAL)")
 
 
 def sweep(cases=CASES) -> list[Outcome]:
@@ -417,24 +523,17 @@ def command_of(case: Case) -> str:
 
 
 def counts(outcomes: list[Outcome]) -> dict:
-    own = [o for o in outcomes if not o.case.study_side]
-    study = [o for o in outcomes if o.case.study_side]
-    tally = lambda group, verdict: sum(o.verdict == verdict for o in group)  # noqa: E731
+    tally = lambda verdict: sum(o.verdict == verdict for o in outcomes)  # noqa: E731
     return {
-        "cases": len(own),
-        "cases_per_command": {c: sum(command_of(o.case) == c for o in own) for c in sorted({command_of(o.case)
-                                                                                           for o in own})},
-        "clear_errors": tally(own, "clear error"),
-        "named_warnings": tally(own, "named warning"),
-        "tracebacks": tally(own, "traceback"),
-        "fallback_lines": tally(own, "fallback"),
-        "silent_wrong_results": tally(own, "silent wrong"),
-        "unclear": tally(own, "unclear"),
-        "study_side_cases": len(study),
-        "study_side_one_line_by_fallback": tally(study, "fallback"),
-        "study_side_clear_errors": sum(o.code == 2 and len(o.lines) == 1 and FALLBACK_TAG not in o.stderr
-                                       for o in study),
-        "study_side_tracebacks": tally(study, "traceback"),
+        "cases": len(outcomes),
+        "cases_per_command": {c: sum(command_of(o.case) == c for o in outcomes)
+                              for c in sorted({command_of(o.case) for o in outcomes})},
+        "clear_errors": tally("clear error"),
+        "named_warnings": tally("named warning"),
+        "tracebacks": tally("traceback"),
+        "fallback_lines": tally("fallback"),
+        "silent_wrong_results": tally("silent wrong"),
+        "unclear": tally("unclear"),
     }
 
 

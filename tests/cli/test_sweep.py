@@ -14,9 +14,6 @@ import pytest
 
 from cli_sweep import CASES, FALLBACK_TAG, ROOT, add_study_fixtures, counts, run_case, write_fixtures
 
-OWN = [c for c in CASES if not c.study_side]
-STUDY = [c for c in CASES if c.study_side]
-
 
 @pytest.fixture(scope="module")
 def fixtures(tmp_path_factory):
@@ -25,7 +22,7 @@ def fixtures(tmp_path_factory):
     return d
 
 
-@pytest.mark.parametrize("case", OWN, ids=[c.id for c in OWN])
+@pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
 def test_bad_input_is_one_clear_line(case, fixtures, tmp_path):
     o = run_case(case, fixtures, tmp_path)
     assert not o.exception, o.exception
@@ -36,15 +33,6 @@ def test_bad_input_is_one_clear_line(case, fixtures, tmp_path):
     assert not o.leftovers
 
 
-@pytest.mark.parametrize("case", STUDY, ids=[c.id for c in STUDY])
-def test_study_side_bad_input_is_at_least_one_line(case, fixtures, tmp_path):
-    """The store and study-config checks are the study step's; until then the top-level fallback
-    keeps these to one line and exit 2 (no traceback)."""
-    o = run_case(case, fixtures, tmp_path)
-    assert not o.exception, o.exception
-    assert o.code == 2 and o.lines and o.lines[-1].startswith("error:"), o.stderr
-
-
 def test_sweep_counts(fixtures, tmp_path):
     outcomes = []
     for i, case in enumerate(CASES):
@@ -52,10 +40,11 @@ def test_sweep_counts(fixtures, tmp_path):
         outcomes.append(run_case(case, fixtures, tmp_path / str(i)))
     c = counts(outcomes)
     print(c)
-    assert c["cases"] >= 100 and c["tracebacks"] == 0 and c["silent_wrong_results"] == 0
+    assert c["cases"] >= 150 and c["tracebacks"] == 0 and c["silent_wrong_results"] == 0
     assert c["fallback_lines"] == 0 and c["unclear"] == 0
     assert c["clear_errors"] + c["named_warnings"] == c["cases"]
-    assert len(c["cases_per_command"]) >= 13  # every command of lab, particles, measure, doe, repose, top level
+    # every command: lab, particles, measure, doe, repose, calibrate, study status/report/rebuild, top level
+    assert len(c["cases_per_command"]) >= 17
 
 
 # --- the real console script, in its own process ------------------------------------------------
@@ -78,12 +67,24 @@ def test_debug_flag_and_variable_show_the_traceback(fixtures):
     r = demcal("--debug", "repose", str(fixtures / "binary.toml"))
     assert r.returncode != 0 and "Traceback (most recent call last)" in r.stderr and "DemcalError" in r.stderr
     r = demcal("study", "status", str(fixtures / "damaged"), env={"DEMCAL_DEBUG": "1"})
-    assert "Traceback (most recent call last)" in r.stderr and "DatabaseError" in r.stderr
+    assert "Traceback (most recent call last)" in r.stderr and "StoreDamaged" in r.stderr
 
 
-def test_fallback_names_the_exception_type_and_the_debug_flag(fixtures):
-    r = demcal("study", "status", str(fixtures / "damaged"))
-    assert r.returncode == 2 and FALLBACK_TAG in r.stderr and "DatabaseError" in r.stderr
+def test_fallback_names_the_exception_type_and_the_debug_flag(fixtures, monkeypatch, capsys):
+    """No sweep case reaches the safety net any more; an OSError/sqlite3.Error no check named still would."""
+    import sqlite3
+
+    from demcal.cli import main
+    from demcal.study import store
+
+    def broken(*args, **kwargs):
+        raise sqlite3.DatabaseError("disk I/O error")
+
+    monkeypatch.setattr(store, "open_read_only", broken)
+    with pytest.raises(SystemExit) as info:
+        main(["study", "status", str(fixtures / "intact")])
+    err = capsys.readouterr().err
+    assert info.value.code == 2 and FALLBACK_TAG in err and "DatabaseError" in err and len(err.splitlines()) == 1
 
 
 def test_no_arguments_shows_the_help(capsys):

@@ -10,13 +10,15 @@ import hashlib
 import importlib
 import json
 import math
+import re
 import tomllib
 from pathlib import Path
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from demcal.errors import DemcalError
+from demcal.errors import DemcalError, read_text
+from demcal.rigs.repose_config import MATERIAL_NAME_PATTERN
 
 # Contact parameters per material pair, as EDEM lists them (the paper's Table 2).
 CONTACT_PROPERTIES = ("restitution", "static_friction", "rolling_friction")
@@ -37,7 +39,12 @@ RIG_PRESETS = ("repose-paper", "repose-quick", "repose-tiny")
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # finite: `density_kg_m3 = inf` passes gt=0 otherwise (and ran a whole study before the exports failed)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+# Material names reach the engine, pictures and exports (LIGGGHTS scripts, TOML keys): the exports' rule.
+_MATERIAL_RULE = "a letter, then letters, digits, '_' or '-' (the name reaches the exports: LIGGGHTS scripts, TOML)"
 
 
 class StudySection(_Strict):
@@ -45,15 +52,15 @@ class StudySection(_Strict):
     description: str = ""
     seed: int = Field(default=0, ge=0)
     replicates_per_point: int = Field(default=1, ge=1, le=100)
-    particle_material: str = "tea"
-    wall_material: str = "pvc"
+    particle_material: str = Field(default="tea", pattern=MATERIAL_NAME_PATTERN, max_length=64)
+    wall_material: str = Field(default="pvc", pattern=MATERIAL_NAME_PATTERN, max_length=64)
 
 
 class MaterialConfig(_Strict):
     """Intrinsic parameters of one material (SI, unit in the key) or a `demcal lab` result."""
 
-    density_kg_m3: float | None = Field(default=None, gt=0)
-    shear_modulus_pa: float | None = Field(default=None, gt=0)
+    density_kg_m3: float | None = Field(default=None, gt=0, le=22590.0)  # osmium, the densest element: 22 590
+    shear_modulus_pa: float | None = Field(default=None, gt=0, le=1e12)  # diamond: ~0.5e12 Pa
     poisson_ratio: float | None = Field(default=None, gt=-1.0, lt=0.5)
     lab_result: str | None = None
 
@@ -187,6 +194,14 @@ class StudyConfig(_Strict):
     # set by load_study_config: where relative paths are resolved from (not part of the TOML)
     base_dir: str = Field(default=".", exclude=True)
 
+    @field_validator("materials")
+    @classmethod
+    def _material_names(cls, value: dict[str, MaterialConfig]) -> dict[str, MaterialConfig]:
+        for name in value:
+            if not re.fullmatch(MATERIAL_NAME_PATTERN, name) or len(name) > 64:
+                raise ValueError(f"{name!r} is not a valid material name; use {_MATERIAL_RULE}")
+        return value
+
     @property
     def factor_names(self) -> list[str]:
         return [factor.name for factor in self.factors]
@@ -250,6 +265,13 @@ _FIXES = {
     "less_than": "lower it",
     "less_than_equal": "lower it",
     "literal_error": "use one of the allowed values",
+    "finite_number": "give a finite number (not inf or nan)",
+    "string_pattern_mismatch": f"use {_MATERIAL_RULE}",
+}
+# Why a bound is where it is (said with the error).
+_WHY = {
+    "density_kg_m3": "kg/m^3: osmium, the densest element, has 22 590 (fresh tea leaves ~850); check the unit",
+    "shear_modulus_pa": "Pa: diamond, the stiffest solid, has ~0.5e12; check the unit",
 }
 
 
@@ -269,6 +291,8 @@ def _from_validation_error(error: ValidationError, data: Any) -> DemcalError:
         if len(first["loc"]) > 1 and key in StudyConfig.model_fields:
             fix = (f"'{key}' is a top-level key: in TOML, move it above the first [table] header "
                    "(keys after a header belong to that table)")
+    if first["type"] in ("less_than_equal", "greater_than") and str(first["loc"][-1]) in _WHY:
+        fix = _WHY[str(first["loc"][-1])]
     text = f"{message}; {fix}" if fix else message
     if len(errors) > 1:
         text += f" (and {len(errors) - 1} more problem(s) after this one)"
@@ -413,10 +437,11 @@ def parse_study_config(data: dict[str, Any], base_dir: str | Path = ".") -> Stud
 def load_study_config(path: str | Path) -> StudyConfig:
     """Read and validate a study TOML file; relative paths inside resolve from its folder."""
     path = Path(path)
-    if not path.is_file():
+    if not path.exists() and not path.is_symlink():
         raise DemcalError(f"study config {path} does not exist; give a TOML file (e.g. examples/tea-quick.toml)", field="CONFIG")
+    text = read_text(path, field="CONFIG", what="study config TOML")  # directory, binary, not UTF-8: named
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise DemcalError(f"{path} is not valid TOML ({exc}); fix the syntax", field="CONFIG") from None
     return parse_study_config(data, base_dir=path.resolve().parent)
