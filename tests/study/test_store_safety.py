@@ -192,20 +192,24 @@ def test_status_reads_the_log_of_a_killed_writer_without_writing_the_store(finis
 
 
 def _as_nobody() -> list[str] | None:
-    """A command prefix that drops root (setpriv), or None."""
-    setpriv = shutil.which("setpriv")
+    """A command prefix that drops root (setpriv to nobody), [] when not root, None when neither works."""
     if os.geteuid() != 0:
         return []
+    setpriv = shutil.which("setpriv")
     if setpriv is None:
         return None
-    return [setpriv, "--reuid=65534", "--regid=65534", "--clear-groups"]
+    prefix = [setpriv, "--reuid=65534", "--regid=65534", "--clear-groups"]
+    probe = subprocess.run([*prefix, sys.executable, "-c", "import demcal.cli"], capture_output=True, timeout=120,
+                           cwd="/")
+    return prefix if probe.returncode == 0 else None  # e.g. a checkout nobody may not read
 
 
 @pytest.mark.parametrize("with_log", [False, True], ids=["closed-store", "killed-writer-log"])
 def test_status_works_in_a_read_only_folder(planted_study, with_log):
     prefix = _as_nobody()
     if prefix is None:
-        pytest.skip("running as root without setpriv: a read-only folder cannot be tested")
+        pytest.skip("running as root, and no unprivileged user (setpriv) can run this Python: a read-only "
+                    "folder cannot be tested")
     _, _, directory = planted_study
     base = Path(tempfile.mkdtemp(prefix="demcal-ro-", dir="/tmp"))  # traversable by the unprivileged user
     try:
@@ -220,7 +224,7 @@ def test_status_works_in_a_read_only_folder(planted_study, with_log):
         digest_before = digest(study / STORE_NAME)
         env = {**os.environ, "HOME": str(base), "MPLCONFIGDIR": str(base), "COLUMNS": "200"}
         r = subprocess.run([*prefix, sys.executable, "-m", "demcal.cli", "study", "status", str(study)],
-                           capture_output=True, text=True, timeout=120, env=env)
+                           capture_output=True, text=True, timeout=120, env=env, cwd="/")
         assert r.returncode == 0, r.stderr
         assert "39 runs in the store" in r.stdout and "lock: none" in r.stdout
         assert digest(study / STORE_NAME) == digest_before and listing(study) == before
