@@ -387,8 +387,10 @@ def _check_file(path: Path, study_dir: Path) -> str:
     page_size = int.from_bytes(header[16:18], "big")
     page_size = 65536 if page_size == 1 else page_size
     pages = int.from_bytes(header[28:32], "big")
-    # the in-header size is valid when the change counter equals the version-valid-for number
-    if header[24:28] == header[92:96] and pages > 0 and size < pages * page_size:
+    # the in-header size is valid when the change counter equals the version-valid-for number; with a
+    # write-ahead log beside it (a checkpoint cut short) SQLite completes the file from the log itself
+    has_log = wal.is_file() and wal.stat().st_size > 0
+    if header[24:28] == header[92:96] and pages > 0 and size < pages * page_size and not has_log:
         raise _damaged(path, study_dir, f"truncated: {size} bytes of the {pages * page_size} its header records")
     return "sqlite"
 
