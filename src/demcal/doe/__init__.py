@@ -26,7 +26,12 @@ Analysis::
         .factor_ranges_coded/.factor_ranges_actual .description .summary()
     verify_against_target(values, target=None, physical_replicates=None, alpha=0.05)
         -> VerificationResult: .mean .sd .relative_error_percent .reported_relative_error_percent
-        .t .df .p .welch_t .welch_df .welch_p .summary()
+        .t .df .p .welch_t .welch_df .welch_p .warning .summary()
+    equivalence_test(values, target, margin, alpha=0.05) -> EquivalenceResult   # TOST
+        .mean .sd .t_lower .p_lower .t_upper .p_upper .p .ci_tost (1 - 2 alpha) .ci95
+        .equivalent .non_equivalent .decision ("equivalent" | "not equivalent" | "undecided") .warning
+    equivalence_runs_needed(sd, margin, bias=0.0, alpha=0.05, power=0.8) -> int
+    VerificationWarning: identical verification values (sd 0) and other legal-but-empty cases
 
 Tables: ``read_table(path)`` reads a CSV (``#`` comment lines, an optional ``# bounds:``
 line) and ``table_design(table, factors, levels="auto", bounds=None)`` turns named
@@ -46,6 +51,7 @@ _WHERE = {
     "model_terms": "surface",
     "Table": "table", "TableDesign": "table", "read_table": "table", "table_design": "table",
     "VerificationResult": "verify", "relative_error_percent": "verify",
-    "verify_against_target": "verify",
+    "verify_against_target": "verify", "EquivalenceResult": "verify", "equivalence_test": "verify",
+    "equivalence_runs_needed": "verify", "VerificationWarning": "verify",
 }
 __all__, __getattr__, __dir__ = lazy_exports(__name__, _WHERE)
