@@ -141,14 +141,16 @@ def build_report(study_dir: str | Path) -> Path:
 
     codes = {f["name"]: f.get("code") or PAPER_CODES.get(f["name"], f"X{i + 1}")
              for i, f in enumerate(config.get("factors", []))}
-    stages = {name: stages.get(name) for name in STAGES}  # a stage not reached yet is None
+    order = list(meta.get("stages") or STAGES)  # the strategy's stages, in order
+    names = list(dict.fromkeys([*STAGES, "initial", "surrogate", *order]))
+    stages = {name: stages.get(name) for name in names}  # a stage not reached yet is None
     context = {
         "config": config, "meta": meta, "stages": stages, "figs": figs, "surfaces": surfaces, "pictures": pictures,
         "materials": materials, "calibrated": calibrated, "exports": exports, "liggghts": liggghts,
         "counts": counts, "n_runs": len(runs), "n_finished": sum(r.status == "finished" for r in runs),
         "run_time_s": sum(wall), "alpha": alpha, "titles": PARAMETER_TITLES, "codes": codes,
         "generated": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
-        "decisions": [(name, d) for name in STAGES if stages[name] for d in stages[name].get("decisions", [])],
+        "decisions": [(name, d) for name in order if stages.get(name) for d in stages[name].get("decisions", [])],
         "hosts": sorted({(r.host or "").split(":")[0] for r in runs if r.host}),
         "engines": sorted({r.engine_version for r in runs if r.engine_version}),
     }

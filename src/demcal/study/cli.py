@@ -31,7 +31,7 @@ def calibrate(
     dask: Optional[str] = typer.Option(None, "--dask", help="Address of an existing Dask scheduler, e.g. tcp://HOST:8786."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bars; one line per stage decision."),
 ) -> None:
-    """Run (or resume) a calibration study: screening, steepest ascent, Box-Behnken, optimum, verification."""
+    """Run (or resume) a calibration study (the config's strategy, then verification) and write its report."""
     from demcal.study.config import load_study_config
     from demcal.study.study import run_study
 
@@ -51,12 +51,25 @@ def calibrate(
         console.print(f"interrupted; finished runs are kept in {study_dir / 'study.sqlite'}: "
                       "run the same command again to resume", highlight=False)
         raise typer.Exit(130) from None
+    from demcal.report import build_report  # the study never imports the report: the CLI builds it
+
+    report_path = build_report(study_dir)
     elapsed = time.perf_counter() - start
     values = ", ".join(f"{k} = {v:.4g}" for k, v in result.calibrated.items())
-    test = result.verification["test"]
-    log(f"calibrated: {values}")
-    log(f"verification: mean {test.get('mean', float('nan')):.3f} deg, p = {test.get('p', float('nan')):.3g}; "
-        f"report {study_dir / 'report.html'}; wall time {elapsed:.1f} s")
+    log(f"calibrated ({result.strategy}): {values}")
+    log(f"verification: {verification_line(result.verification)}; {'VERIFIED' if result.verified else 'NOT verified'}")
+    log(f"report {report_path}; wall time {elapsed:.1f} s")
+
+
+def verification_line(summary: dict) -> str:
+    """Both tests in one line: n, mean, 95 % CI, TOST p against the margin, the t-test's p."""
+    tost, ttest = summary.get("equivalence") or {}, summary.get("test") or {}
+    nan = float("nan")
+    ci = tost.get("ci95") or [nan, nan]
+    return (f"{summary.get('n', len(summary.get('values_deg', [])))} runs, mean {tost.get('mean', nan):.3f} deg, "
+            f"95 % CI {ci[0]:.3f}..{ci[1]:.3f}; equivalence +-{summary.get('margin_deg', nan):g} deg: "
+            f"{tost.get('decision', '--')} (p = {tost.get('p', nan):.3g}); t-test p = {ttest.get('p', nan):.3g}; "
+            f"decided by the {summary.get('decided_by', 't-test')}")
 
 
 @study_app.command("status")
@@ -74,12 +87,13 @@ def status(study_dir: Path = typer.Argument(..., help="Study directory.")) -> No
         runs = store.runs()
         config = store.meta("config", {})
         state = store.meta("status", "unknown")
+        order = store.meta("stages") or []
     table = Table(title=f"study {config.get('study', {}).get('name', study_dir.name)} ({state})")
     for column in ("stage", "finished", "failed", "running", "queued", "wall time (s)", "decision"):
         table.add_column(column, justify="left" if column in ("stage", "decision") else "right")
     from demcal.study.stages import STAGES
 
-    for stage in STAGES:
+    for stage in order or STAGES:  # the strategy's stages (older studies: the paper's)
         c = counts.get(stage, {})
         wall = sum(r.wall_time_s or 0.0 for r in runs if r.stage == stage and r.status == "finished")
         table.add_row(stage, str(c.get("finished", 0)), str(c.get("failed", 0)), str(c.get("running", 0)),
@@ -117,7 +131,21 @@ def _stage_summary(stage: str, payload: dict | None) -> str:
         return f"R2 {fit.get('r2', float('nan')):.4f}, adj R2 {fit.get('adj_r2', float('nan')):.4f}"
     if stage == "optimum":
         return ", ".join(f"{k} = {v:.4g}" for k, v in payload.get("actual", {}).items())
+    if stage == "surrogate":
+        result = payload.get("result") or {}
+        iterations = payload.get("iterations") or [{}]
+        if result:
+            return (f"{result.get('stop')}: predicted {result.get('predicted_deg', float('nan')):.3f} +- "
+                    f"{result.get('posterior_sd_deg', float('nan')):.3f} deg, seed sd "
+                    f"{result.get('seed_sd_deg', float('nan')):.3g}, P = {result.get('probability', float('nan')):.3f}")
+        last = iterations[-1]
+        return f"batch {last.get('batch')}: P = {last.get('probability', float('nan')):.3f} after {last.get('runs_used')} runs"
+    if stage == "initial":
+        return f"{len(payload.get('runs', []))} space-filling runs"
     if stage == "verification":
+        if "equivalence" in payload:
+            return verification_line(payload) + ("; verified" if payload.get("verified") else "; not verified")
         test = payload.get("test", {})
         return f"mean {test.get('mean', float('nan')):.3f} deg, p = {test.get('p', float('nan')):.3g}"
     return ""
+

@@ -14,7 +14,7 @@ import tomllib
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, field_validator, model_validator
 
 from demcal.errors import DemcalError
 
@@ -158,8 +158,27 @@ class OptimumConfig(_Strict):
 
 
 class VerificationConfig(_Strict):
-    runs: int = Field(default=5, ge=2)
-    alpha: float = Field(default=0.05, gt=0, lt=1)
+    """Runs at the calibrated set with seeds the study never used, and the test that decides.
+
+    `test`: "equivalence" (TOST: is the mean within target +- margin_deg, with confidence?) or
+    "t-test" (the paper's: is a difference detectable?); default: the strategy's (paper: t-test,
+    surrogate: equivalence). Both are computed and reported. Equivalence is sequential: it starts
+    with `runs` and adds runs up to `max_runs` while the CI is too wide to decide.
+    """
+
+    runs: int = Field(default=5, ge=2, le=1000)
+    max_runs: int | None = Field(default=None, ge=2, le=1000)  # default: runs (t-test), 30 (equivalence)
+    alpha: float = Field(default=0.05, gt=0, lt=0.5)
+    test: Literal["equivalence", "t-test"] | None = None
+    margin_deg: float | None = Field(default=None, gt=0, le=20)  # default: from target.replicates_deg, else 1.0
+
+    @model_validator(mode="after")
+    def _max_at_least_runs(self) -> "VerificationConfig":
+        if self.max_runs is not None and self.max_runs < self.runs:
+            raise ValueError(f"max_runs = {self.max_runs} is below runs = {self.runs}; raise max_runs or lower runs")
+        if self.margin_deg is not None and not math.isfinite(self.margin_deg):
+            raise ValueError("margin_deg must be a finite number of degrees")
+        return self
 
 
 class ExecutionConfig(_Strict):
@@ -183,9 +202,63 @@ class StudyConfig(_Strict):
     execution: ExecutionConfig = Field(default_factory=ExecutionConfig)
     runner: str = DEFAULT_RUNNER
     runner_options: dict[str, Any] = Field(default_factory=dict)
+    # [strategy] name = "paper" | "surrogate" | any module of demcal.study.strategies, plus that
+    # strategy's own options (validated by its pydantic model; errors name strategy.KEY)
+    strategy: dict[str, Any] = Field(default_factory=lambda: {"name": "paper"})
 
     # set by load_study_config: where relative paths are resolved from (not part of the TOML)
     base_dir: str = Field(default=".", exclude=True)
+    _strategy_options: Any = PrivateAttr(default=None)
+
+    @property
+    def strategy_name(self) -> str:
+        return str(self.strategy.get("name", "paper"))
+
+    @property
+    def strategy_options(self) -> Any:
+        """The validated options model of the chosen strategy (set by parse_study_config)."""
+        if self._strategy_options is None:
+            from demcal.study.strategies import parse_strategy_options
+
+            self._strategy_options = parse_strategy_options(self)
+        return self._strategy_options
+
+    @property
+    def verification_test(self) -> str:
+        """The test that decides `verified`: the config's, else the strategy's default."""
+        if self.verification.test is not None:
+            return self.verification.test
+        from demcal.study.strategies import strategy_class
+
+        return strategy_class(self.strategy_name).default_test
+
+    @property
+    def verification_max_runs(self) -> int:
+        v = self.verification
+        if v.max_runs is not None:
+            return v.max_runs
+        return v.runs if self.verification_test == "t-test" else max(v.runs, 30)
+
+    @property
+    def margin_deg(self) -> float:
+        """Equivalence margin: the config's; else the physical replicates' sd (a simulated mean
+        within one physical repeatability of the target), at least 0.5 deg; else 1.0 deg."""
+        if self.verification.margin_deg is not None:
+            return float(self.verification.margin_deg)
+        replicates = self.target.replicates_deg
+        if len(replicates) >= 2:
+            mean = sum(replicates) / len(replicates)
+            sd = math.sqrt(sum((x - mean) ** 2 for x in replicates) / (len(replicates) - 1))
+            return max(0.5, float(f"{sd:.3g}"))
+        return 1.0
+
+    def margin_source(self) -> str:
+        if self.verification.margin_deg is not None:
+            return "set in the config (verification.margin_deg)"
+        if len(self.target.replicates_deg) >= 2:
+            return (f"the sd of the {len(self.target.replicates_deg)} physical replicates (target.replicates_deg), "
+                    "at least 0.5 deg: a simulated mean within one physical repeatability of the target")
+        return "the default 1.0 deg (no verification.margin_deg and no target.replicates_deg to derive it from)"
 
     @property
     def factor_names(self) -> list[str]:
@@ -352,6 +425,11 @@ def _check_semantics(cfg: StudyConfig) -> None:
     if sc.max_significant is not None and sc.max_significant < sc.min_significant:
         raise DemcalError(f"max_significant = {sc.max_significant} is below min_significant = {sc.min_significant}; "
                           "raise it or lower min_significant", field="screening.max_significant")
+    if cfg.verification.test == "equivalence" and cfg.verification.alpha >= 0.5:
+        raise DemcalError("an equivalence test takes alpha < 0.5; lower it", field="verification.alpha")
+    from demcal.study.strategies import check_strategy
+
+    check_strategy(cfg)
     for name, material in cfg.materials.items():
         field = f"materials.{name}"
         if material.lab_result is not None:

@@ -1,7 +1,7 @@
 """Where runs execute: local processes (default) or an existing Dask distributed cluster.
 
-An executor takes a batch of tasks (plain dicts for `runners.execute_run`) and calls
-`on_done(task, outcome)` in the study process as each finishes -- the study process is the
+An executor takes a batch of `RunTask`s (run by `runners.execute_run` on a worker) and calls
+`on_done(task, outcome: RunOutcome)` in the study process as each finishes -- the study process is the
 only writer of the store. A lost worker (a crashed process, a killed Dask worker) is retried up
 to `max_retries` times; after that the outcome says failed, with the error.
 """
@@ -16,10 +16,10 @@ from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Callable, Protocol
 
 from demcal.errors import DemcalError
-from demcal.study.runners import execute_run
+from demcal.study.runners import RunOutcome, RunTask, execute_run
 
-OnDone = Callable[[dict[str, Any], dict[str, Any]], None]
-OnStart = Callable[[dict[str, Any]], None]
+OnDone = Callable[[RunTask, RunOutcome], None]
+OnStart = Callable[[RunTask], None]
 
 
 def default_workers() -> int:
@@ -32,34 +32,29 @@ def default_workers() -> int:
 
 class Executor(Protocol):
     description: str
+    width: int  # runs it keeps in flight at once (a strategy's natural batch size)
 
-    def run_batch(self, tasks: list[dict[str, Any]], on_start: OnStart, on_done: OnDone) -> None: ...
+    def run_batch(self, tasks: list[RunTask], on_start: OnStart, on_done: OnDone) -> None: ...
 
     def close(self) -> None: ...
 
 
-def _lost(task: dict[str, Any], error: str, attempts: int) -> dict[str, Any]:
-    now = time.time()
-    return {"ok": False, "result": None, "error": f"worker lost after {attempts} attempt(s): {error}",
-            "user_error": False, "started_at": None, "finished_at": now, "wall_time_s": None,
-            "host": None, "engine_version": None, "lost": True}
-
-
-def _retry_or_fail(outcome: dict[str, Any], attempts: int, max_retries: int) -> bool:
+def _retry_or_fail(outcome: RunOutcome, attempts: int, max_retries: int) -> bool:
     """True when a failed outcome should be tried again: only a lost worker (a crashed process, a
     killed Dask worker). A runner that raised is not: same parameters and seed, same failure."""
-    return (not outcome["ok"]) and bool(outcome.get("lost")) and attempts <= max_retries
+    return (not outcome.ok) and outcome.lost and attempts <= max_retries
 
 
 class InlineExecutor:
     """Runs tasks one after another in this process (for debugging and tests)."""
 
     description = "inline (this process)"
+    width = 1
 
     def __init__(self, max_retries: int = 2):
         self.max_retries = max_retries
 
-    def run_batch(self, tasks: list[dict[str, Any]], on_start: OnStart, on_done: OnDone) -> None:
+    def run_batch(self, tasks: list[RunTask], on_start: OnStart, on_done: OnDone) -> None:
         for task in tasks:
             attempts = 0
             while True:
@@ -79,6 +74,7 @@ class LocalExecutor:
 
     def __init__(self, workers: int | None = None, max_retries: int = 2):
         self.workers = workers or default_workers()
+        self.width = self.workers
         self.max_retries = max_retries
         self.description = f"local processes ({self.workers} worker{'s' if self.workers != 1 else ''}, spawn)"
         self._pool: ProcessPoolExecutor | None = None
@@ -88,18 +84,18 @@ class LocalExecutor:
             self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"))
         return self._pool
 
-    def run_batch(self, tasks: list[dict[str, Any]], on_start: OnStart, on_done: OnDone) -> None:
-        attempts = {task["run_id"]: 0 for task in tasks}
+    def run_batch(self, tasks: list[RunTask], on_start: OnStart, on_done: OnDone) -> None:
+        attempts = {task.run_id: 0 for task in tasks}
         pending = list(tasks)
-        in_flight: dict[Any, dict[str, Any]] = {}
+        in_flight: dict[Any, RunTask] = {}
         while pending or in_flight:
             # keep at most `workers` runs in flight so a SIGKILL loses only those
             while pending and len(in_flight) < self.workers:
                 task = pending.pop(0)
-                attempts[task["run_id"]] += 1
+                attempts[task.run_id] += 1
                 on_start(task)
                 # a local worker's output (Warp's banner, engine prints) goes to the run's run.log
-                local_task = {**task, "capture_output": True}
+                local_task = task.with_output_captured()
                 try:
                     future = self._get_pool().submit(execute_run, local_task)
                 except BrokenProcessPool:
@@ -114,10 +110,10 @@ class LocalExecutor:
                     outcome = future.result()
                 except BrokenProcessPool as exc:
                     broken = True
-                    outcome = _lost(task, f"process pool broken ({exc})", attempts[task["run_id"]])
+                    outcome = RunOutcome.worker_lost(f"process pool broken ({exc})", attempts[task.run_id])
                 except Exception as exc:  # noqa: BLE001
-                    outcome = _lost(task, f"{type(exc).__name__}: {exc}", attempts[task["run_id"]])
-                if _retry_or_fail(outcome, attempts[task["run_id"]], self.max_retries):
+                    outcome = RunOutcome.worker_lost(f"{type(exc).__name__}: {exc}", attempts[task.run_id])
+                if _retry_or_fail(outcome, attempts[task.run_id], self.max_retries):
                     pending.insert(0, task)
                 else:
                     on_done(task, outcome)
@@ -158,16 +154,24 @@ class DaskExecutor:
             self._own_client = True
         self.description = f"Dask cluster at {self.client.scheduler.address}"
 
-    def run_batch(self, tasks: list[dict[str, Any]], on_start: OnStart, on_done: OnDone) -> None:
+    @property
+    def width(self) -> int:
+        """Worker threads the cluster has now (at least 1)."""
+        try:
+            return max(1, sum(self.client.nthreads().values()))
+        except Exception:  # noqa: BLE001 -- a scheduler that does not answer: one at a time
+            return 1
+
+    def run_batch(self, tasks: list[RunTask], on_start: OnStart, on_done: OnDone) -> None:
         from distributed import as_completed
 
-        attempts = {task["run_id"]: 0 for task in tasks}
-        by_key: dict[str, dict[str, Any]] = {}
+        attempts = {task.run_id: 0 for task in tasks}
+        by_key: dict[str, RunTask] = {}
 
-        def submit(task: dict[str, Any]):
-            attempts[task["run_id"]] += 1
+        def submit(task: RunTask):
+            attempts[task.run_id] += 1
             on_start(task)
-            key = f"demcal-run-{task['run_id'][:16]}-{attempts[task['run_id']]}-{time.time_ns()}"
+            key = f"demcal-run-{task.run_id[:16]}-{attempts[task.run_id]}-{time.time_ns()}"
             future = self.client.submit(execute_run, task, key=key, pure=False)
             by_key[future.key] = task
             return future
@@ -178,9 +182,9 @@ class DaskExecutor:
             try:
                 outcome = future.result()
             except Exception as exc:  # noqa: BLE001 -- KilledWorker, CommClosedError, ...
-                outcome = _lost(task, f"{type(exc).__name__}: {exc}", attempts[task["run_id"]])
+                outcome = RunOutcome.worker_lost(f"{type(exc).__name__}: {exc}", attempts[task.run_id])
             future.release()
-            if _retry_or_fail(outcome, attempts[task["run_id"]], self.max_retries):
+            if _retry_or_fail(outcome, attempts[task.run_id], self.max_retries):
                 futures.add(submit(task))
             else:
                 on_done(task, outcome)

@@ -11,11 +11,13 @@ and passes `runner_options` as keyword arguments. Shipped here:
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import os
 import socket
 import time
 import traceback
+from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
 from typing import Any, Callable
@@ -46,18 +48,59 @@ def engine_version() -> str:
     return f"demcal {demcal.__version__}; warp-lang {warp}"
 
 
-def execute_run(task: dict[str, Any]) -> dict[str, Any]:
+@dataclass(frozen=True)
+class RunTask:
+    """One run as the study hands it to an executor (picklable: it travels to Dask workers)."""
+
+    run_id: str
+    stage: str
+    point: int
+    replicate: int
+    params: dict[str, float]
+    seed: int
+    out_dir: str  # absolute
+    runner: str  # "module:function"
+    runner_options: dict[str, Any] = field(default_factory=dict)
+    capture_output: bool = False  # local workers send stdout/stderr to out_dir/run.log
+
+    def with_output_captured(self) -> "RunTask":
+        return dataclasses.replace(self, capture_output=True)
+
+
+@dataclass(frozen=True)
+class RunOutcome:
+    """What a worker hands back for one run: the runner's result or its error, with timings."""
+
+    ok: bool
+    result: dict[str, Any] | None
+    error: str | None
+    user_error: bool = False  # a DemcalError (bad parameters), not a crash
+    started_at: float | None = None
+    finished_at: float | None = None
+    wall_time_s: float | None = None
+    host: str | None = None
+    engine_version: str | None = None
+    lost: bool = False  # the worker died (crashed process, killed Dask worker): may be retried
+
+    @staticmethod
+    def worker_lost(error: str, attempts: int) -> "RunOutcome":
+        return RunOutcome(ok=False, result=None, error=f"worker lost after {attempts} attempt(s): {error}",
+                          finished_at=time.time(), lost=True)
+
+
+def execute_run(task: RunTask) -> RunOutcome:
     """Run one design point on a worker (a local process or a Dask worker); never raises for
-    runner errors -- they come back as {"ok": False, "error": ...} so the study records them."""
+    runner errors -- they come back as RunOutcome(ok=False, error=...) so the study records them."""
     started = time.time()
     host = f"{socket.gethostname()}:{os.getpid()}"
-    out_dir = Path(task["out_dir"])
+    out_dir = Path(task.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    with _output_to(out_dir / "run.log" if task.get("capture_output") else None):
-        outcome = _execute(task, out_dir)
+    with _output_to(out_dir / "run.log" if task.capture_output else None):
+        ok, result, error, user_error = _execute(task)
     finished = time.time()
-    return {**outcome, "started_at": started, "finished_at": finished, "wall_time_s": finished - started,
-            "host": host, "engine_version": engine_version()}
+    return RunOutcome(ok=ok, result=result, error=error, user_error=user_error, started_at=started,
+                      finished_at=finished, wall_time_s=finished - started, host=host,
+                      engine_version=engine_version())
 
 
 class _output_to:
@@ -94,12 +137,12 @@ class _output_to:
         return False
 
 
-def _execute(task: dict[str, Any], out_dir: Path) -> dict[str, Any]:
+def _execute(task: RunTask) -> tuple[bool, dict[str, Any] | None, str | None, bool]:
     try:
-        runner = resolve_runner(task["runner"])
-        result = runner(dict(task["params"]), int(task["seed"]), out_dir, **task.get("runner_options", {}))
+        runner = resolve_runner(task.runner)
+        result = runner(dict(task.params), int(task.seed), Path(task.out_dir), **task.runner_options)
         if not isinstance(result, dict) or "angle_deg" not in result:
-            raise DemcalError(f"runner {task['runner']} returned {type(result).__name__} without 'angle_deg'; "
+            raise DemcalError(f"runner {task.runner} returned {type(result).__name__} without 'angle_deg'; "
                               "return a dict with at least angle_deg", field="runner")
         angle = float(result["angle_deg"])
         if not np.isfinite(angle):
@@ -110,7 +153,7 @@ def _execute(task: dict[str, Any], out_dir: Path) -> dict[str, Any]:
         ok, result, error, user_error = False, None, f"{exc}", True
     except Exception as exc:  # noqa: BLE001 -- a crashed simulation is recorded, not fatal
         ok, result, error, user_error = False, None, f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=8)}", False
-    return {"ok": ok, "result": result, "error": error, "user_error": user_error}
+    return ok, result, error, user_error
 
 
 def _jsonable(value: Any) -> Any:

@@ -14,6 +14,7 @@ from typing import Any
 
 from demcal.study.config import physical_limits
 
+# The paper strategy's stages (a study stores its own list in meta "stages").
 STAGES = ("screening", "steepest_ascent", "box_behnken", "optimum", "verification")
 
 
@@ -248,15 +249,3 @@ def response_design_kind(n_factors: int) -> tuple[str, Decision]:
         "response-surface design", "central_composite_face",
         f"only {n_factors} significant factor(s): a Box-Behnken design needs 3, so a face-centred "
         "central composite design (three levels, same box) is used")
-
-
-@dataclass
-class StagePayload:
-    """What the store keeps for one stage (JSON)."""
-
-    runs: list[dict[str, Any]] = field(default_factory=list)
-    analysis: dict[str, Any] = field(default_factory=dict)
-    decisions: list[dict[str, Any]] = field(default_factory=list)
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"runs": self.runs, "analysis": self.analysis, "decisions": self.decisions}

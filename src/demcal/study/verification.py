@@ -1,0 +1,131 @@
+"""Verification of a calibrated set at seeds the study never used (both strategies).
+
+Both tests are computed and stored: the paper's one-sample t-test (with `target.replicates_deg`
+also Welch's two-sample test) and the equivalence test (TOST) against target +- margin_deg with
+the 95 % CI of the mean. `verification.test` (default: the strategy's) decides `verified`.
+The equivalence test is sequential: `runs` first; while the (1 - 2 alpha) CI straddles a margin
+edge, more runs (as many as the normal approximation says the TOST needs at the observed sd and
+bias, at least one batch) up to `max_runs` or the strategy's remaining budget.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+from demcal.study.core import StudyCore, StudyStopped
+from demcal.study.records import Calibration, DesignPoint, VerificationRecord, jsonable
+from demcal.study.stages import Decision
+
+STAGE = "verification"
+
+
+def fresh_seeds(core: StudyCore, n: int) -> dict[tuple[int, int], int]:
+    """Seeds of verification points 1..n: derived from the study seed as every other run's, and
+    checked against every seed another stage used (a collision takes the next derivation)."""
+    used = core.seeds_used(except_stage=STAGE)
+    seeds: dict[tuple[int, int], int] = {}
+    taken: set[int] = set()
+    for point in range(1, n + 1):
+        attempt = 0
+        seed = core.seed(STAGE, point, 0)
+        while seed in used or seed in taken:
+            attempt += 1
+            seed = core.seed(f"{STAGE}#{attempt}", point, 0)
+        seeds[(point, 0)] = seed
+        taken.add(seed)
+    return seeds
+
+
+def run_verification(core: StudyCore, calibration: Calibration, *, budget: int | None = None,
+                     batch: int = 1) -> VerificationRecord:
+    from demcal.doe import (VerificationWarning, equivalence_runs_needed, equivalence_test, relative_error_percent,
+                            verify_against_target)
+
+    cfg = core.cfg
+    target = cfg.target.value_deg
+    test = cfg.verification_test
+    margin = cfg.margin_deg
+    alpha = cfg.verification.alpha
+    first = cfg.verification.runs
+    most = cfg.verification_max_runs if test == "equivalence" else first
+    decisions: list[Decision] = [Decision("equivalence margin", margin, f"+-{margin:g} deg: {cfg.margin_source()}")]
+    if budget is not None and budget < most:
+        limit = max(budget, min(2, most))
+        decisions.append(Decision("verification budget", limit,
+                                  f"the strategy's budget leaves {budget} run(s) for verification "
+                                  f"(verification.max_runs = {most})"))
+        most = limit
+        first = min(first, most)
+    params = calibration.params
+    n = first
+    looks: list[dict] = []
+    while True:
+        seeds = fresh_seeds(core, n)
+        points = [DesignPoint(i + 1, params, 1) for i in range(n)]
+        results = core.evaluate(STAGE, points, seeds=seeds)
+        values = [r.angles[0] for r in results if r.finished]
+        if len(values) < 2:
+            raise StudyStopped("fewer than 2 verification runs have a result; a t-test needs 2 or more",
+                               field=f"stage.{STAGE}")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", VerificationWarning)  # recorded as a decision below
+            tost = equivalence_test(values, target, margin, alpha=alpha)
+        looks.append({"n": len(values), "mean": tost.mean, "ci_tost": list(tost.ci_tost), "p": tost.p,
+                      "decision": tost.decision})
+        if test != "equivalence" or tost.decision != "undecided" or n >= most or tost.warning:
+            break
+        needed = equivalence_runs_needed(tost.sd, margin, bias=tost.mean - target, alpha=alpha)
+        step = max(batch, needed - len(values))
+        step = int(math.ceil(step / batch) * batch)
+        new_n = min(most, n + step)
+        decisions.append(Decision("more verification runs", new_n, (
+            f"after {len(values)} runs the {100 * (1 - 2 * alpha):g} % CI {tost.ci_tost[0]:.3f}..{tost.ci_tost[1]:.3f} "
+            f"deg straddles an edge of {target:g} +- {margin:g}: undecided; at sd {tost.sd:.3g} and mean "
+            f"{tost.mean:.3f} the TOST needs about {needed} runs (80 % power): running {new_n} "
+            f"(at most {most})")))
+        core.log(f"verification: {decisions[-1].reason}")
+        n = new_n
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", VerificationWarning)
+        ttest = verify_against_target(values, target, physical_replicates=cfg.target.replicates_deg or None,
+                                      alpha=alpha)
+    t_dict = jsonable(ttest.to_dict())
+    welch = ttest.welch_p
+    p_t = float(welch) if welch is not None else float(ttest.p)
+    which = "Welch two-sample t-test against the physical replicates" if welch is not None else "one-sample t-test"
+    t_agrees = p_t > alpha
+    t_reason = (f"{which}: p = {p_t:.3g} {'>' if t_agrees else '<='} {alpha}: the simulated angle "
+                f"{'does not differ' if t_agrees else 'differs'} significantly from the physical {target:g} deg "
+                f"(mean {ttest.mean:.3f} deg, relative error {ttest.relative_error_percent:.2f} %)")
+    level = 100 * (1 - 2 * alpha)
+    e_reason = (f"equivalence test (TOST) against {target:g} +- {margin:g} deg, {len(values)} runs: mean "
+                f"{tost.mean:.3f} deg, 95 % CI {tost.ci95[0]:.3f}..{tost.ci95[1]:.3f}, {level:g} % CI "
+                f"{tost.ci_tost[0]:.3f}..{tost.ci_tost[1]:.3f}, p = {tost.p:.3g}: {tost.decision}")
+    if tost.decision == "undecided":
+        more = equivalence_runs_needed(tost.sd, margin, bias=tost.mean - target, alpha=alpha)
+        e_reason += (f" (the CI is still too wide after {len(values)} runs, the most allowed; about {more} runs "
+                     f"would decide at sd {tost.sd:.3g}: raise verification.max_runs"
+                     f"{' or strategy.max_runs' if budget is not None else ''})")
+    if test == "equivalence":
+        verified = tost.equivalent
+        reason = e_reason + f"; the paper's {which} is reported beside it (p = {p_t:.3g})"
+    else:
+        verified = t_agrees
+        reason = t_reason + f"; the equivalence test is reported beside it ({tost.decision} within +-{margin:g} deg)"
+    if tost.warning:
+        verified = False
+        decisions.append(Decision("verification spread", 0.0, tost.warning))
+        reason = f"not verified: {tost.warning}. " + reason
+    decisions.append(Decision("verified", verified, reason))
+    core.log(f"verification: {reason}")
+    rows = [r.row(relative_error_pct=float(relative_error_percent(r.angles[0], target)) if r.finished else None)
+            for r in results]
+    record = VerificationRecord(params=dict(params), values_deg=tuple(values), test=test, t_test=t_dict,
+                                equivalence=jsonable(tost.to_dict()), margin_deg=margin, verified=verified,
+                                points=tuple(results), decisions=tuple(decisions))
+    core.save_stage(STAGE, {**record.summary(), "target_deg": target, "runs": rows, "looks": looks,
+                            "t_test_reason": t_reason, "equivalence_reason": e_reason}, decisions)
+    return record
+
+
