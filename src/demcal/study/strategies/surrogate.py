@@ -1,20 +1,23 @@
 """A Gaussian-process surrogate aimed at the target contour (beyond the paper).
 
-1. Initial design: the Plackett-Burman screening (its significant factors become the inputs,
-   the others sit at their middle level; their screening main effects are taken out of the
-   screening responses) or, with `inputs = "all"`, a space-filling design (scipy.stats.qmc Sobol
-   or Latin hypercube) over every factor.
+1. Initial design: the Plackett-Burman screening (its significant factors are searched, the
+   others sit at their middle level from then on) or, with `inputs = "all"`, a space-filling
+   design (scipy.stats.qmc Sobol or Latin hypercube) over every factor.
 2. Model: scikit-learn's GaussianProcessRegressor on every run (replicates as separate rows) in
-   coded units, kernel C * Matern(ARD, nu 2.5) + WhiteKernel (the seed noise, learned); where
+   coded units of every factor (so the screening runs, made with the others at +-1, are not
+   mistaken for runs at their middle; ARD length scales learn which factors matter), kernel C * Matern(ARD, nu 2.5) + WhiteKernel (the seed noise, learned); where
    points are repeated, the pooled replicate variance bounds the white noise from below (its
    lower 95 % confidence limit), so the model cannot explain seed noise as shape.
 3. Sequential batches of `batch` points (default: the executor's width -- 2 local cores, the
-   worker threads of a Dask cluster). The calibration candidate minimises the expected squared
-   deviation from the target, E[(f(x) - target)^2] = (mu - target)^2 + sigma^2, plus a small
-   preference for the prior (default the centre of the ranges) that picks one setting among the
-   many on the target contour: (rho m)^2 |x - x0|^2 / k. Each batch runs the candidate, then the
-   points that most reduce the posterior variance at it (a replicate when the noise calls for
-   it), the GP conditioned on the batch's pending points ("kriging believer").
+   worker threads of a Dask cluster). The calibration candidate maximises the posterior
+   probability P(|f(x) - target| < m) -- the stop rule's own quantity -- less a small preference
+   for the prior (default the centre of the ranges) that picks one setting among the many on the
+   target contour: prior_weight * mean squared coded distance. (Minimising the expected squared
+   deviation (mu - target)^2 + sigma^2 instead, tried first, settles on a well-known setting that
+   is off target rather than try an unknown one on it: its sigma^2 rewards what is known.) Each
+   batch runs the candidate, a replicate of it while the seed noise has fewer than 2 degrees of
+   freedom, then the points that most reduce the posterior variance at it (a replicate when the
+   noise calls for it), the GP conditioned on the batch's pending points ("kriging believer").
 4. Stop: P(|f(x) - target| < m) >= probability (0.95) at the candidate, with m the placement
    margin (default half the verification margin: the other half is the verification CI's), or
    the budget `max_runs` (verification included) is spent -- then the decision says how many
@@ -47,6 +50,10 @@ from demcal.study.strategies import Strategy as _Strategy
 STAGE = "surrogate"
 INITIAL = "initial"
 CANDIDATE_SEED = 20241  # the fixed Sobol candidate set (determinism)
+# runs at the searched slice before the stop rule may end the search (the initial design alone
+# never decides: its seed noise is not yet measured by replicates)
+MIN_SEQUENTIAL = 2
+MIN_REPLICATE_DF = 2  # replicate pairs asked for until the seed noise has this many degrees of freedom
 
 
 class Options(BaseModel):
@@ -62,9 +69,9 @@ class Options(BaseModel):
     margin_deg: float | None = Field(default=None, gt=0, le=20)  # placement margin; default half the verification's
     probability: float = Field(default=0.95, ge=0.5, lt=1)
     prior: dict[str, float] = Field(default_factory=dict)  # preferred values (actual units); default the middles
-    prior_weight: float = Field(default=0.25, ge=0, le=10)  # rho: a corner costs about (rho m)^2 of squared error
+    prior_weight: float = Field(default=0.05, ge=0, le=1)  # probability a corner (vs the prior) must gain to be preferred
     kernel_nu: Literal[0.5, 1.5, 2.5] = 2.5
-    length_scale_bounds: tuple[float, float] = (0.2, 100.0)  # coded units (the box is 2 wide)
+    length_scale_bounds: tuple[float, float] = (0.3, 100.0)  # coded units (the box is 2 wide)
     restarts: int = Field(default=4, ge=0, le=50)
     candidates: int = Field(default=2048, ge=64, le=65536)
 
@@ -83,6 +90,11 @@ class Options(BaseModel):
 class Posterior:
     mean: np.ndarray
     sd: np.ndarray  # of the noise-free angle (the white noise taken out)
+
+
+def within(post: Posterior, target: float, margin: float) -> np.ndarray:
+    """P(|f - target| < margin) under the posterior N(mean, sd^2)."""
+    return stats.norm.cdf((target + margin - post.mean) / post.sd) - stats.norm.cdf((target - margin - post.mean) / post.sd)
 
 
 class Model:
@@ -205,47 +217,63 @@ class Strategy(_Strategy):
     # --- the calibration --------------------------------------------------------------------------
 
     def calibrate(self) -> Calibration:
+        from threadpoolctl import threadpool_limits
+
+        # one BLAS thread: the fits are small, and the cores belong to the simulations
+        with threadpool_limits(limits=1):
+            return self._calibrate()
+
+    def _calibrate(self) -> Calibration:
         core, cfg, opt = self.core, self.cfg, self.options
         target = core.target
+        names = list(cfg.factor_names)
         if opt.inputs == "significant":
             screening = run_screening(core)
             active = list(screening.significant)
             fixed = dict(screening.fixed)
-            X, y = self._screening_data(screening, active)
+            X = np.array([[screening.coded[p.point][n] for n in names] for p in screening.points for _ in p.angles])
+            y = np.array([a for p in screening.points for a in p.angles])
             initial_decisions = [Decision("surrogate inputs", active, (
-                "the significant factors of the screening; the others at their middle level, their screening "
-                "main effects taken out of the screening responses (they no longer vary)"))]
+                "the significant factors of the screening are searched; the others sit at their middle level. "
+                "The model sees every factor (ARD length scales), so the screening runs, taken with the others "
+                "at +-1, are not mistaken for runs at the middle"))]
             initial_runs = sum(len(p.runs) for p in screening.points)
         else:
-            active, fixed = list(cfg.factor_names), {}
+            active, fixed = list(names), {}
             results, design_name = self._space_filling(active)
-            X = np.array([self._coded(p.params, active) for p in results for _ in p.angles])
+            X = np.array([self._coded(p.params, names) for p in results for _ in p.angles])
             y = np.array([a for p in results for a in p.angles])
             initial_decisions = [Decision("surrogate inputs", active, (
                 f"every factor (strategy.inputs = 'all'): a {design_name} design of {len(results)} runs"))]
             initial_runs = sum(len(p.runs) for p in results)
         self._used = initial_runs
+        initial_count = len(y)
         if len(y) < 3:
             from demcal.study.core import StudyStopped
 
             raise StudyStopped(f"only {len(y)} initial run(s) have a result; a Gaussian process needs at least 3",
                                field=f"stage.{STAGE}")
-        self.active, self.fixed = active, fixed
+        self.names, self.active, self.fixed = names, active, fixed
+        self._search = np.array([names.index(n) for n in active])
         verification_margin = cfg.margin_deg
         margin = opt.margin_deg or verification_margin / 2
-        prior = np.array([self._coded_value(n, opt.prior.get(n, cfg.factor(n).middle)) for n in active])
+        prior = np.zeros(len(names))
+        for n in active:
+            prior[names.index(n)] = self._coded_value(n, opt.prior.get(n, cfg.factor(n).middle))
         batch = self._batch_size()
-        candidates = self._candidates(len(active), prior)
+        candidates = self._candidates(prior)
         sequence: list[dict[str, Any]] = []
         iterations: list[dict[str, Any]] = []
         planned = {r.point: r for r in core.stored_runs(STAGE)}  # what a killed study had planned
         next_point = 1
         decisions = list(initial_decisions)
         decisions.append(Decision("placement margin", margin, (
-            f"+-{margin:g} deg: {'set in the config (strategy.margin_deg)' if opt.margin_deg else 'half the verification margin ' + format(verification_margin, 'g') + ' deg; the other half is left to the verification mean CI'}")))
+            f"+-{margin:g} deg: " + ("set in the config (strategy.margin_deg)" if opt.margin_deg else
+                                     f"half the verification margin {verification_margin:g} deg; the other half "
+                                     "is left to the verification mean's CI"))))
         decisions.append(Decision("batch size", batch, (
-            f"{'set in the config (strategy.batch)' if opt.batch else 'the executor runs ' + str(batch) + ' at once'}; "
-            "kept for the whole study (stored), so a resumed study plans the same batches")))
+            ("set in the config (strategy.batch)" if opt.batch else f"the executor runs {batch} at once")
+            + "; kept for the whole study (stored), so a resumed study plans the same batches")))
         stop_reason, stop_kind = "", ""
         while True:
             model = self._fit(X, y)
@@ -254,9 +282,11 @@ class Strategy(_Strategy):
             reserve = self._verification_reserve(noise_sd, verification_margin, margin)
             iterations.append({"batch": len(iterations) + 1, "runs_used": self._used, "noise_sd_deg": noise_sd,
                                "predicted_deg": best["mean"], "posterior_sd_deg": best["sd"],
-                               "probability": best["probability"], "params": self._actual(best["x"], active),
-                               "length_scales": model.length_scales.tolist()})
-            if best["probability"] >= opt.probability:
+                               "probability": best["probability"], "params": self._actual(best["x"]),
+                               "length_scales": dict(zip(names, model.length_scales.tolist()))})
+            on_slice = len(y) - initial_count
+            measured = self._replicates(X, y)[1] >= MIN_REPLICATE_DF or opt.batch == 1 and on_slice >= 2 * MIN_SEQUENTIAL
+            if best["probability"] >= opt.probability and on_slice >= MIN_SEQUENTIAL and measured:
                 stop_kind = "reached"
                 stop_reason = (f"P(|angle - {target:g}| < {margin:g} deg) = {best['probability']:.3f} >= "
                                f"{opt.probability} at the candidate (predicted {best['mean']:.3f} +- {best['sd']:.3f} "
@@ -272,39 +302,42 @@ class Strategy(_Strategy):
                 stop_reason = self._budget_message(best, noise_sd, margin, reserve, verification_margin)
                 break
             q = min(batch, room)
-            points, reasons = self._plan_batch(model, best, candidates, target, margin, prior, q, next_point, planned)
+            points, reasons = self._plan_batch(model, best, candidates, target, margin, q, next_point, planned)
             results = core.evaluate(STAGE, points)
             for spec, result, why in zip(points, results, reasons):
-                sequence.append({"point": spec.point, "batch": len(iterations), "params": self._actual_of(spec.params, active),
-                                 "coded": dict(zip(active, self._coded(spec.params, active).tolist())),
+                coded = self._coded(spec.params, names)
+                sequence.append({"point": spec.point, "batch": len(iterations),
+                                 "params": {n: spec.params[n] for n in active},
+                                 "coded": {n: float(coded[names.index(n)]) for n in active},
                                  "kind": why["kind"], "reason": why["reason"], "angles_deg": list(result.angles),
                                  "predicted_deg": why["mean"], "predicted_sd_deg": why["sd"],
                                  "seeds": [r.seed for r in result.runs], "status": [r.status for r in result.runs]})
                 for angle in result.angles:
-                    X = np.vstack([X, self._coded(spec.params, active)])
+                    X = np.vstack([X, coded])
                     y = np.append(y, angle)
             self._used += sum(len(r.runs) for r in results)
             next_point += len(points)
             self._save(sequence, iterations, decisions, None, status="running")
             core.log(f"surrogate: batch {len(iterations)} ({len(points)} runs, {self._used} used): candidate "
                      f"{best['mean']:.3f} +- {best['sd']:.3f} deg, P = {best['probability']:.3f}, seed sd {noise_sd:.3g}")
-        calibrated = {**fixed, **self._actual(best["x"], active)}
-        calibrated = {n: calibrated[n] for n in cfg.factor_names}
+        calibrated = {**fixed, **self._actual(best["x"])}
+        calibrated = {n: calibrated[n] for n in names}
         contour = self._contour_ranges(model, candidates, target, margin)
         uncertainty = {"seed_sd_deg": noise_sd, "posterior_sd_deg": best["sd"], "predicted_deg": best["mean"],
                        "probability": best["probability"], "margin_deg": margin, "stop": stop_kind,
                        "contour_ranges": contour["ranges"], "contour_fraction": contour["fraction"],
                        "runs_used": self._used, "verification_reserve": reserve}
         decisions.append(Decision("stop", stop_kind, stop_reason))
-        decisions.append(Decision("calibrated set", self._actual(best["x"], active), (
-            f"the setting that minimises (mu - {target:g})^2 + sigma^2 near the prior: predicted {best['mean']:.3f} deg, "
+        decisions.append(Decision("calibrated set", self._actual(best["x"]), (
+            f"the setting most likely within +-{margin:g} deg of {target:g} deg near the prior (P = "
+            f"{best['probability']:.3f}): predicted {best['mean']:.3f} deg, "
             f"posterior sd {best['sd']:.3f} deg, seed sd {noise_sd:.3g} deg; along the target contour inside the box "
             + (", ".join(f"{n} {lo:.4g}..{hi:.4g}" for n, (lo, hi) in contour["ranges"].items())
                if contour["ranges"] else "no setting is predicted within the margin"))))
         core.log(f"surrogate: {stop_reason}")
         self._save(sequence, iterations, decisions, {
             "params": calibrated, "active": active, "fixed": fixed, **uncertainty,
-            "model": self._model_summary(model), "grids": self._grids(model, best["x"], active, target)}, status="done")
+            "model": self._model_summary(model), "grids": self._grids(model, best["x"], target)}, status="done")
         return Calibration(params=calibrated, calibrated=tuple(active), predicted_deg=best["mean"],
                            uncertainty=uncertainty, runs_used=self._used, decisions=tuple(decisions))
 
@@ -318,29 +351,14 @@ class Strategy(_Strategy):
     def _coded(self, params: dict[str, float], active: list[str]) -> np.ndarray:
         return np.array([self._coded_value(n, params[n]) for n in active])
 
-    def _actual(self, x: np.ndarray, active: list[str]) -> dict[str, float]:
-        out = {}
-        for name, c in zip(active, np.clip(x, -1.0, 1.0)):
-            f = self.cfg.factor(name)
-            out[name] = float(f"{f.middle + 0.5 * c * (f.high - f.low):.6g}")
-        return out
+    def _actual_value(self, name: str, c: float) -> float:
+        f = self.cfg.factor(name)
+        # actual level: x = mid + c (high - low) / 2
+        return float(f"{f.middle + 0.5 * float(np.clip(c, -1.0, 1.0)) * (f.high - f.low):.6g}")
 
-    @staticmethod
-    def _actual_of(params: dict[str, float], active: list[str]) -> dict[str, float]:
-        return {n: params[n] for n in active}
-
-    def _screening_data(self, screening, active: list[str]) -> tuple[np.ndarray, np.ndarray]:
-        """Screening runs in the active factors' coded units; the inactive factors' main effects
-        (coded coefficient x coded level) are subtracted: from now on they sit at their middle."""
-        inactive = [n for n in self.cfg.factor_names if n not in active]
-        X, y = [], []
-        for p in screening.points:
-            levels = screening.coded[p.point]
-            offset = sum(screening.coefficients.get(n, 0.0) * levels[n] for n in inactive)
-            for angle in p.angles:
-                X.append([levels[n] for n in active])
-                y.append(angle - offset)
-        return np.array(X, dtype=float), np.array(y, dtype=float)
+    def _actual(self, x: np.ndarray) -> dict[str, float]:
+        """The searched factors of a full coded vector, in actual units."""
+        return {n: self._actual_value(n, x[self.names.index(n)]) for n in self.active}
 
     def _space_filling(self, active: list[str]) -> tuple[list[PointResult], str]:
         from scipy.stats import qmc
@@ -353,7 +371,8 @@ class Strategy(_Strategy):
         else:
             unit = qmc.LatinHypercube(d=k, seed=self.cfg.study.seed).random(n)
             name = "Latin hypercube"
-        points = [DesignPoint(i + 1, self._actual(2.0 * row - 1.0, active), 1) for i, row in enumerate(unit)]
+        points = [DesignPoint(i + 1, {n: self._actual_value(n, 2.0 * c - 1.0) for n, c in zip(active, row)}, 1)
+                  for i, row in enumerate(unit)]
         results = self.core.evaluate(INITIAL, points)
         self.core.save_stage(INITIAL, {"design": self.options.initial_design, "factors": active,
                                        "runs": [r.row(coded=dict(zip(active, (2.0 * unit[i] - 1.0).tolist())))
@@ -370,70 +389,110 @@ class Strategy(_Strategy):
         self.core.store.set_meta("surrogate_batch", batch)
         return batch
 
-    def _noise_floor(self, X: np.ndarray, y: np.ndarray) -> float:
-        """Lower 95 % confidence limit of the seed variance from repeated points (0 if none):
-        s^2_pooled * chi2_{0.025, df} / df."""
-        keys = [tuple(np.round(row, 9)) for row in X]
+    @staticmethod
+    def _replicates(X: np.ndarray, y: np.ndarray) -> tuple[float, int]:
+        """(pooled within-point sum of squares, its degrees of freedom) over repeated settings."""
         groups: dict[tuple, list[float]] = {}
-        for key, value in zip(keys, y):
-            groups.setdefault(key, []).append(float(value))
+        for row, value in zip(X, y):
+            groups.setdefault(tuple(np.round(row, 9)), []).append(float(value))
         ss = sum(float(np.sum((np.array(v) - np.mean(v)) ** 2)) for v in groups.values() if len(v) > 1)
-        df = sum(len(v) - 1 for v in groups.values() if len(v) > 1)
-        if df < 2 or ss <= 0:
+        return ss, sum(len(v) - 1 for v in groups.values() if len(v) > 1)
+
+    def _noise_floor(self, X: np.ndarray, y: np.ndarray) -> float:
+        """A lower limit of the seed variance from repeated settings (0 with fewer than 2 degrees of
+        freedom): the lower quartile of its sampling distribution, s^2_pooled * chi2_{0.25, df} / df.
+        Without it a GP with few runs in many dimensions explains seed noise as shape and grows
+        overconfident."""
+        ss, df = self._replicates(X, y)
+        if df < MIN_REPLICATE_DF or ss <= 0:
             return 0.0
-        return ss / df * float(stats.chi2.ppf(0.025, df)) / df
+        return ss / df * float(stats.chi2.ppf(0.25, df)) / df
 
     def _fit(self, X: np.ndarray, y: np.ndarray) -> Model:
         return Model(X, y, self.options, noise_floor_var=self._noise_floor(X, y))
 
     # --- the acquisition --------------------------------------------------------------------------------
 
-    def _candidates(self, k: int, prior: np.ndarray) -> np.ndarray:
+    def _embed(self, search: np.ndarray) -> np.ndarray:
+        """Full coded vectors from the searched factors' levels (the others at 0, their middle)."""
+        full = np.zeros((len(search), len(self.names)))
+        full[:, self._search] = search
+        return full
+
+    def _candidates(self, prior: np.ndarray) -> np.ndarray:
         from scipy.stats import qmc
 
         m = int(math.ceil(math.log2(self.options.candidates)))
-        unit = qmc.Sobol(d=k, scramble=True, seed=CANDIDATE_SEED).random_base2(m)
-        return np.vstack([2.0 * unit - 1.0, np.zeros(k), prior])
+        unit = qmc.Sobol(d=len(self.active), scramble=True, seed=CANDIDATE_SEED).random_base2(m)
+        return np.vstack([self._embed(2.0 * unit - 1.0), np.zeros(len(self.names)), prior])
+
+    def _observed_rows(self, model: "Model") -> np.ndarray:
+        """Every run (repeats kept) on the search slice."""
+        others = np.setdiff1d(np.arange(len(self.names)), self._search)
+        return model.X[np.all(np.abs(model.X[:, others]) < 1e-9, axis=1)] if len(others) else model.X
+
+    def _observed(self, model: "Model") -> np.ndarray:
+        """Distinct run settings that lie on the search slice (the others at their middle)."""
+        rows = np.unique(np.round(model.X, 12), axis=0)
+        others = np.setdiff1d(np.arange(len(self.names)), self._search)
+        return rows[np.all(np.abs(rows[:, others]) < 1e-9, axis=1)] if len(others) else rows
 
     def _loss(self, post: Posterior, X: np.ndarray, target: float, margin: float, prior: np.ndarray) -> np.ndarray:
-        # expected squared deviation E[(f - target)^2] = (mu - target)^2 + sigma^2, plus the prior preference
-        weight = (self.options.prior_weight * margin) ** 2
-        return (post.mean - target) ** 2 + post.sd**2 + weight * np.sum((X - prior) ** 2, axis=1) / X.shape[1]
+        """-P(|f(x) - target| < margin) + prior_weight * d^2: the stop rule's own probability, and
+        a preference for the prior (d^2: mean squared coded distance, 1 from the centre to a corner)
+        that picks one setting among the many on the target contour. Far from any chance (all P
+        below 1e-9) the expected squared deviation (mu - target)^2 + sigma^2 ranks instead."""
+        distance = np.sum((X[:, self._search] - prior[self._search]) ** 2, axis=1) / len(self._search)
+        probability = within(post, target, margin)
+        if float(np.max(probability)) < 1e-9:
+            scale = margin**2
+            return ((post.mean - target) ** 2 + post.sd**2) / scale + self.options.prior_weight * distance
+        return -probability + self.options.prior_weight * distance
 
     def _candidate(self, model: Model, candidates: np.ndarray, target: float, margin: float,
                    prior: np.ndarray) -> dict[str, Any]:
         from scipy.optimize import minimize
 
-        pool = np.vstack([candidates, np.unique(np.round(model.X, 12), axis=0)])
+        pool = np.vstack([candidates, self._observed(model)])
         loss = self._loss(model.posterior(pool), pool, target, margin, prior)
         best_x, best_loss = pool[int(np.argmin(loss))], float(np.min(loss))
-        k = pool.shape[1]
+        k = len(self._search)
+
+        def objective(z: np.ndarray) -> float:
+            x = self._embed(z[None, :])
+            return float(self._loss(model.posterior(x), x, target, margin, prior)[0])
+
         for start in pool[np.argsort(loss, kind="stable")[:3]]:
-            result = minimize(lambda x: float(self._loss(model.posterior(x[None, :]), x[None, :], target, margin,
-                                                         prior)[0]),
-                              start, method="L-BFGS-B", bounds=[(-1.0, 1.0)] * k, options={"maxiter": 60})
+            result = minimize(objective, start[self._search], method="L-BFGS-B", bounds=[(-1.0, 1.0)] * k,
+                              options={"maxiter": 60})
             if result.fun < best_loss - 1e-12:
-                best_x, best_loss = np.clip(result.x, -1.0, 1.0), float(result.fun)
+                best_x, best_loss = self._embed(np.clip(result.x, -1.0, 1.0)[None, :])[0], float(result.fun)
         best_x = np.round(best_x, 6)
         post = model.posterior(best_x[None, :])
         mean, sd = float(post.mean[0]), float(post.sd[0])
-        # P(|f - target| < margin) under the posterior N(mean, sd^2)
-        probability = float(stats.norm.cdf((target + margin - mean) / sd) - stats.norm.cdf((target - margin - mean) / sd))
-        return {"x": best_x, "mean": mean, "sd": sd, "probability": probability, "loss": best_loss}
+        probability = float(within(post, target, margin)[0])
+        return {"x": best_x, "mean": mean, "sd": sd, "probability": probability, "loss": best_loss,
+                "expected_squared_deviation": (mean - target) ** 2 + sd**2}
 
     def _plan_batch(self, model: Model, best: dict[str, Any], candidates: np.ndarray, target: float, margin: float,
-                    prior: np.ndarray, q: int, first_point: int, planned: dict) -> tuple[list[DesignPoint], list[dict]]:
+                    q: int, first_point: int, planned: dict) -> tuple[list[DesignPoint], list[dict]]:
         chosen: list[np.ndarray] = [best["x"]]
         observed = {tuple(np.round(row, 6)) for row in model.X}
         reasons = [{"kind": "replicate" if tuple(best["x"]) in observed else "candidate", "mean": best["mean"],
                     "sd": best["sd"], "reason": (
-                        f"the calibration candidate: least expected squared deviation from {target:g} deg near the "
-                        f"prior (predicted {best['mean']:.3f} +- {best['sd']:.3f} deg, P within +-{margin:g} = "
+                        f"the calibration candidate: the setting most likely within the margin of {target:g} deg "
+                        f"near the prior (predicted {best['mean']:.3f} +- {best['sd']:.3f} deg, P within +-{margin:g} = "
                         f"{best['probability']:.3f})" + (" -- a replicate of a point already run" if
                                                           tuple(best["x"]) in observed else ""))}]
+        _, df = self._replicates(self._observed_rows(model), np.zeros(len(self._observed_rows(model))))
+        if df < MIN_REPLICATE_DF and q >= 2:
+            chosen.append(best["x"])
+            reasons.append({"kind": "replicate", "mean": best["mean"], "sd": best["sd"], "reason": (
+                f"a replicate of the candidate: the seed noise is measured by repeated settings ({df} degree(s) of "
+                f"freedom so far, {MIN_REPLICATE_DF} wanted) before the model's sd is trusted")})
         while len(chosen) < q:
             fantasy = model.conditioned(np.array(chosen))
-            pool = np.vstack([candidates, np.array(chosen), np.unique(np.round(model.X, 12), axis=0)])
+            pool = np.vstack([candidates, np.array(chosen), self._observed(model)])
             at = best["x"]
             gain = fantasy.variance_reduction(at, pool)
             z = np.round(pool[int(np.argmax(gain))], 6)
@@ -448,7 +507,7 @@ class Strategy(_Strategy):
         points = []
         for i, x in enumerate(chosen):
             number = first_point + i
-            params = {**self.fixed, **self._actual(x, self.active)}
+            params = {**self.fixed, **self._actual(x)}
             params = {n: params[n] for n in self.cfg.factor_names}
             stored = planned.get(number)
             if stored is not None:
@@ -507,38 +566,43 @@ class Strategy(_Strategy):
         near = np.abs(post.mean - target) <= margin
         ranges = {}
         if near.any():
-            for j, name in enumerate(self.active):
-                lo, hi = float(np.min(candidates[near, j])), float(np.max(candidates[near, j]))
-                ranges[name] = (self._actual(np.array([lo]), [name])[name], self._actual(np.array([hi]), [name])[name])
+            for name in self.active:
+                j = self.names.index(name)
+                ranges[name] = (self._actual_value(name, float(np.min(candidates[near, j]))),
+                                self._actual_value(name, float(np.max(candidates[near, j]))))
         return {"ranges": ranges, "fraction": float(np.mean(near))}
 
     def _model_summary(self, model: Model) -> dict[str, Any]:
-        return {"kernel": str(model.kernel), "length_scales": dict(zip(self.active, model.length_scales.tolist())),
+        return {"kernel": str(model.kernel), "length_scales": dict(zip(self.names, model.length_scales.tolist())),
                 "noise_sd_deg": math.sqrt(model.noise_var), "n_runs": int(len(model.y)),
                 "log_marginal_likelihood": float(model.gp.log_marginal_likelihood_value_)}
 
-    def _grids(self, model: Model, x: np.ndarray, active: list[str], target: float, size: int = 31) -> list[dict]:
-        """GP mean and sd over each pair of inputs (the others at the calibrated set), for the report."""
-        k = len(active)
+    def _grids(self, model: Model, x: np.ndarray, target: float, size: int = 31) -> list[dict]:
+        """GP mean and sd over each pair of searched factors (the others at the calibrated set), for
+        the report; with more than 4 searched factors, the pairs of the 4 shortest length scales."""
         axis = np.linspace(-1.0, 1.0, size)
-        pairs: list[tuple[int, int]]
-        if k == 1:
-            post = model.posterior(axis[:, None])
-            return [{"pair": [active[0]], "axis": [self._actual(np.array([c]), active)[active[0]] for c in axis],
-                     "mean": np.round(post.mean, 4).tolist(), "sd": np.round(post.sd, 4).tolist()}]
-        order = np.argsort(model.length_scales, kind="stable")[: min(k, 4)]  # the shortest length scales matter most
-        pairs = [(int(a), int(b)) for i, a in enumerate(sorted(order)) for b in sorted(order)[i + 1:]]
-        grids = []
-        for a, b in pairs:
-            ga, gb = np.meshgrid(axis, axis)
-            Z = np.tile(x, (size * size, 1))
-            Z[:, a], Z[:, b] = ga.ravel(), gb.ravel()
+        active = self.active
+        index = [self.names.index(n) for n in active]
+        if len(active) == 1:
+            Z = np.tile(x, (size, 1))
+            Z[:, index[0]] = axis
             post = model.posterior(Z)
-            grids.append({"pair": [active[a], active[b]],
-                          "axes": [[self._actual(np.array([c]), [active[a]])[active[a]] for c in axis],
-                                   [self._actual(np.array([c]), [active[b]])[active[b]] for c in axis]],
-                          "mean": np.round(post.mean.reshape(size, size), 4).tolist(),
-                          "sd": np.round(post.sd.reshape(size, size), 4).tolist()})
+            return [{"pair": [active[0]], "axes": [[self._actual_value(active[0], c) for c in axis]],
+                     "mean": np.round(post.mean, 4).tolist(), "sd": np.round(post.sd, 4).tolist()}]
+        scales = model.length_scales[index]
+        keep = sorted(np.argsort(scales, kind="stable")[:4].tolist())
+        grids = []
+        for i, a in enumerate(keep):
+            for b in keep[i + 1:]:
+                ga, gb = np.meshgrid(axis, axis)
+                Z = np.tile(x, (size * size, 1))
+                Z[:, index[a]], Z[:, index[b]] = ga.ravel(), gb.ravel()
+                post = model.posterior(Z)
+                grids.append({"pair": [active[a], active[b]],
+                              "axes": [[self._actual_value(active[a], c) for c in axis],
+                                       [self._actual_value(active[b], c) for c in axis]],
+                              "mean": np.round(post.mean.reshape(size, size), 4).tolist(),
+                              "sd": np.round(post.sd.reshape(size, size), 4).tolist()})
         return grids
 
     def _save(self, sequence, iterations, decisions, result, status: str) -> None:

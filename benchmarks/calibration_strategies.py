@@ -1,0 +1,210 @@
+#!/usr/bin/env python
+"""Both calibration strategies on analytic stand-ins of the repose test (issue 10, item 6).
+
+Responses of our own (six factors on the paper's Table 2 ranges, two to four of them matter,
+polynomial and non-polynomial, with interactions), seeded Gaussian seed noise of sd 0.25, 2 and
+5 deg, the same responses and study seeds for both strategies. Each study runs the whole
+machinery (`run_study`: store, seeds, verification at fresh seeds) with the inline executor and
+a batch of 2 (the 2-core machine). Per strategy and noise level it prints:
+
+- accuracy rate: the noise-free angle at the calibrated set within max(0.5, 0.4 sd) of the target;
+- verification rate and false-verification rate (verified, yet the noise-free angle lies outside
+  the margin), the equivalence margin set to max(0.5, 0.8 sd) deg;
+- median and maximum runs used (verification included).
+
+The paper chain decides `verified` by its own one-sample t-test (5 runs, as the paper); the TOST
+on those same 5 runs is printed beside it (`equivalence_on_paper_runs`).
+
+    python benchmarks/calibration_strategies.py [--seeds 10] [--noise 0.25 2 5] [--jobs 2]
+        [--responses quadratic saturating arctan exp_interaction] [--strategies surrogate paper]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import statistics
+import sys
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+TARGET = 32.62
+# the paper's Table 2: the six contact parameters and their ranges
+TABLE2 = [("tea_tea_restitution", 0.01, 0.09), ("tea_tea_static_friction", 0.8, 1.0),
+          ("tea_tea_rolling_friction", 0.01, 0.2), ("tea_pvc_restitution", 0.01, 0.2),
+          ("tea_pvc_static_friction", 0.6, 0.8), ("tea_pvc_rolling_friction", 0.01, 0.05)]
+NAMES = [n for n, _, _ in TABLE2]
+
+
+def coded(params: dict) -> np.ndarray:
+    # c = 2 (x - mid) / (high - low)
+    return np.array([2.0 * (params[n] - 0.5 * (lo + hi)) / (hi - lo) for n, lo, hi in TABLE2])
+
+
+def noise_free(shape: str, params: dict) -> float:
+    """The response surfaces (coded units c1..c6 = X1..X6); the last terms are the factors that
+    hardly matter."""
+    c1, c2, c3, c4, c5, c6 = coded(params)
+    small = 0.2 * c1 - 0.15 * c4 + 0.1 * c6
+    if shape == "quadratic":  # polynomial: X2, X3, X5 matter, two interactions, curvature
+        return 33.0 + 4.0 * c2 + 3.0 * c3 + 2.0 * c5 + 1.5 * c2 * c3 - 1.0 * c3 * c5 - 1.5 * c5**2 + 0.8 * c2**2 + small
+    if shape == "saturating":  # logistic in a combination of X2 and X3 (and their product): 2 matter
+        return 24.0 + 18.0 / (1.0 + math.exp(-1.6 * (c2 + 0.8 * c3 + 0.5 * c2 * c3 + 0.3))) + small
+    if shape == "arctan":  # a friction-angle shape: atan of a sum with an interaction, 4 matter
+        mu = 0.62 + 0.14 * c2 + 0.10 * c3 + 0.07 * c5 + 0.05 * c2 * c5 + 0.04 * c6 - 0.03 * c3**2
+        return math.degrees(math.atan(mu)) + 0.2 * c1 - 0.15 * c4
+    if shape == "exp_interaction":  # exponential approach in X2 scaled by X3, a sine in X4: 3 matter
+        return 28.0 + 7.0 * (1.0 - math.exp(-1.2 * (c2 + 1.0))) * (1.0 + 0.3 * c3) + 3.0 * math.sin(1.3 * c4) \
+            + 0.2 * c1 + 0.1 * c5 - 0.1 * c6
+    raise ValueError(f"unknown shape {shape}")
+
+
+def response(params: dict, seed: int, out_dir=None, *, shape: str, noise_sd: float) -> dict:
+    """The runner: noise-free surface + N(0, noise_sd), seeded by the run's seed."""
+    rng = np.random.default_rng(seed)
+    return {"angle_deg": noise_free(shape, params) + float(rng.normal(0.0, noise_sd)),
+            "runner": "calibration_strategies (analytic, not DEM)"}
+
+
+SHAPES = ("quadratic", "saturating", "arctan", "exp_interaction")
+
+
+def config(strategy: str, shape: str, noise_sd: float, seed: int) -> dict:
+    margin = max(0.5, 0.8 * noise_sd)
+    data = {
+        "runner": "calibration_strategies:response",
+        "runner_options": {"shape": shape, "noise_sd": noise_sd},
+        "study": {"name": f"{strategy}-{shape}-{noise_sd:g}-{seed}", "seed": seed},
+        "materials": {"tea": {"density_kg_m3": 851.4, "shear_modulus_pa": 3.3e6, "poisson_ratio": 0.4},
+                      "pvc": {"density_kg_m3": 1200.0, "shear_modulus_pa": 1.8e10, "poisson_ratio": 0.45}},
+        "target": {"angle_deg": TARGET},
+        "factors": [{"name": n, "low": lo, "high": hi} for n, lo, hi in TABLE2],
+        "verification": {"margin_deg": margin},
+    }
+    if strategy == "surrogate":
+        data["strategy"] = {"name": "surrogate", "max_runs": 60, "batch": 2}
+    else:
+        data["strategy"] = {"name": "paper"}
+        data["execution"] = {"on_failure": "continue"}
+    return data
+
+
+def one_study(job: tuple[str, str, float, int]) -> dict:
+    strategy, shape, noise_sd, seed = job
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from demcal.doe import equivalence_test
+    from demcal.study.config import parse_study_config
+    from demcal.study.study import run_study
+
+    margin = max(0.5, 0.8 * noise_sd)
+    tolerance = max(0.5, 0.4 * noise_sd)
+    cfg = parse_study_config(config(strategy, shape, noise_sd, seed))
+    started = time.perf_counter()
+    out: dict = {"strategy": strategy, "shape": shape, "noise_sd": noise_sd, "seed": seed}
+    with tempfile.TemporaryDirectory() as tmp:
+        try:
+            result = run_study(cfg, Path(tmp) / "study", inline=True)
+        except Exception as exc:  # noqa: BLE001 -- a study that stops counts as inaccurate and unverified
+            out.update({"error": f"{type(exc).__name__}: {str(exc)[:200]}", "accurate": False, "verified": False,
+                        "false_verified": False, "runs": None})
+            return out
+        from demcal.study.store import StudyStore
+
+        with StudyStore(Path(tmp) / "study") as store:
+            runs = len([r for r in store.runs() if r.status in ("finished", "failed")])
+    truth = noise_free(shape, result.calibrated)
+    error = truth - TARGET
+    verified = bool(result.verified)
+    values = result.verification["values_deg"]
+    out.update({"runs": runs, "calibrated_error_deg": error, "accurate": abs(error) <= tolerance,
+                "verified": verified, "false_verified": verified and abs(error) > margin,
+                "verification_n": len(values), "wall_s": time.perf_counter() - started,
+                "significant": list(result.significant)})
+    if strategy == "paper":
+        tost = equivalence_test(values, TARGET, margin)
+        out["equivalence_on_paper_runs"] = bool(tost.equivalent)
+        out["false_equivalence_on_paper_runs"] = bool(tost.equivalent) and abs(error) > margin
+    else:
+        u = result.calibration.uncertainty
+        out.update({"stop": u.get("stop"), "seed_sd_estimate_deg": u.get("seed_sd_deg"),
+                    "posterior_sd_deg": u.get("posterior_sd_deg")})
+    return out
+
+
+def summarise(rows: list[dict], strategy: str, noise_sd: float) -> dict:
+    n = len(rows)
+    runs = [r["runs"] for r in rows if r.get("runs") is not None]
+    rate = lambda key: round(sum(bool(r.get(key)) for r in rows) / n, 3) if n else None  # noqa: E731
+    outside = [r for r in rows if "calibrated_error_deg" in r and abs(r["calibrated_error_deg"]) > max(0.5, 0.8 * noise_sd)]
+    summary = {
+        "strategy": strategy, "noise_sd_deg": noise_sd, "studies": n,
+        "margin_deg": max(0.5, 0.8 * noise_sd), "accuracy_tolerance_deg": max(0.5, 0.4 * noise_sd),
+        "accuracy_rate": rate("accurate"), "verification_rate": rate("verified"),
+        "false_verification_rate": rate("false_verified"),
+        "false_verification_among_outside": (round(sum(r["false_verified"] for r in outside) / len(outside), 3)
+                                             if outside else None),
+        "outside_margin": len(outside),
+        "median_runs": statistics.median(runs) if runs else None, "max_runs": max(runs) if runs else None,
+        "median_abs_error_deg": round(statistics.median(abs(r["calibrated_error_deg"]) for r in rows
+                                                        if "calibrated_error_deg" in r), 3) if runs else None,
+        "max_abs_error_deg": round(max(abs(r["calibrated_error_deg"]) for r in rows if "calibrated_error_deg" in r), 3)
+        if runs else None,
+        "errors": [r["error"] for r in rows if "error" in r][:3],
+        "by_shape": {shape: {"accuracy_rate": round(sum(r["accurate"] for r in group) / len(group), 3),
+                             "verification_rate": round(sum(r["verified"] for r in group) / len(group), 3),
+                             "median_runs": statistics.median([r["runs"] for r in group if r.get("runs")] or [0])}
+                     for shape in sorted({r["shape"] for r in rows})
+                     for group in [[r for r in rows if r["shape"] == shape]]},
+    }
+    if strategy == "paper":
+        summary["equivalence_on_paper_runs_rate"] = rate("equivalence_on_paper_runs")
+        summary["false_equivalence_on_paper_runs_rate"] = rate("false_equivalence_on_paper_runs")
+    else:
+        summary["targets"] = {"accuracy_rate >= 0.9": summary["accuracy_rate"] >= 0.9,
+                              "verification_rate >= 0.8": summary["verification_rate"] >= 0.8,
+                              "false_verification_rate <= 0.05": summary["false_verification_rate"] <= 0.05,
+                              "max_runs <= 60": (summary["max_runs"] or 0) <= 60}
+        if noise_sd <= 0.25:
+            summary["targets"]["median_runs <= 25"] = (summary["median_runs"] or 0) <= 25
+        estimates = [r["seed_sd_estimate_deg"] for r in rows if r.get("seed_sd_estimate_deg")]
+        summary["median_seed_sd_estimate_deg"] = round(statistics.median(estimates), 3) if estimates else None
+        summary["stops"] = {k: sum(r.get("stop") == k for r in rows) for k in ("reached", "budget", "unreachable")}
+    return summary
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=10, help="study seeds per response and noise level")
+    ap.add_argument("--noise", type=float, nargs="+", default=[0.25, 2.0, 5.0])
+    ap.add_argument("--responses", nargs="+", default=list(SHAPES), choices=SHAPES)
+    ap.add_argument("--strategies", nargs="+", default=["surrogate", "paper"], choices=["surrogate", "paper"])
+    ap.add_argument("--jobs", type=int, default=2, help="parallel processes (one study each)")
+    ap.add_argument("--first-seed", type=int, default=1000)
+    ap.add_argument("--rows", type=Path, default=None, help="also write every study's row to this JSON file")
+    a = ap.parse_args()
+    jobs = [(strategy, shape, noise, a.first_seed + i) for strategy in a.strategies for noise in a.noise
+            for shape in a.responses for i in range(a.seeds)]
+    started = time.perf_counter()
+    with ProcessPoolExecutor(max_workers=a.jobs) as pool:
+        rows = list(pool.map(one_study, jobs, chunksize=1))
+    results = [summarise([r for r in rows if r["strategy"] == s and r["noise_sd"] == noise], s, noise)
+               for s in a.strategies for noise in a.noise]
+    out = {"benchmark": "calibration_strategies", "target_deg": TARGET, "responses": a.responses,
+           "seeds_per_response": a.seeds, "study_seeds": [a.first_seed, a.first_seed + a.seeds - 1],
+           "batch": 2, "surrogate_max_runs": 60, "results": results,
+           "wall_time_s": round(time.perf_counter() - started, 1),
+           "machine": {"python": platform.python_version(), "cpu_count": os.cpu_count(), "jobs": a.jobs}}
+    if a.rows:
+        a.rows.write_text(json.dumps(rows, indent=1, default=str))
+    print(json.dumps(out, indent=2, default=str))
+
+
+if __name__ == "__main__":
+    main()
