@@ -69,8 +69,9 @@ class Options(BaseModel):
     margin_deg: float | None = Field(default=None, gt=0, le=20)  # placement margin; default half the verification's
     probability: float = Field(default=0.95, ge=0.5, lt=1)
     prior: dict[str, float] = Field(default_factory=dict)  # preferred values (actual units); default the middles
-    prior_weight: float = Field(default=0.05, ge=0, le=1)  # probability a corner (vs the prior) must gain to be preferred
+    prior_weight: float = Field(default=0.25, ge=0, le=1)  # probability a corner (vs the prior) must gain to be preferred
     kernel_nu: Literal[0.5, 1.5, 2.5] = 2.5
+    trend: bool = False  # add a linear-trend kernel term beside the Matern one
     length_scale_bounds: tuple[float, float] = (0.3, 100.0)  # coded units (the box is 2 wide)
     restarts: int = Field(default=4, ge=0, le=50)
     candidates: int = Field(default=2048, ge=64, le=65536)
@@ -104,17 +105,18 @@ class Model:
                  kernel=None):
         from sklearn.exceptions import ConvergenceWarning
         from sklearn.gaussian_process import GaussianProcessRegressor
-        from sklearn.gaussian_process.kernels import ConstantKernel, Matern, WhiteKernel
+        from sklearn.gaussian_process.kernels import ConstantKernel, DotProduct, Matern, WhiteKernel
 
         self.X, self.y = X, y
         scale = float(np.std(y)) or 1.0
         self.y_scale = scale
         if kernel is None:
             floor = max(1e-6, noise_floor_var / scale**2)
-            kernel = (ConstantKernel(1.0, (1e-2, 1e2))
-                      * Matern(length_scale=np.ones(X.shape[1]), length_scale_bounds=options.length_scale_bounds,
-                               nu=options.kernel_nu)
-                      + WhiteKernel(max(0.1, 1.5 * floor), (floor, 2.0)))
+            shape = ConstantKernel(1.0, (1e-2, 1e2)) * Matern(
+                length_scale=np.ones(X.shape[1]), length_scale_bounds=options.length_scale_bounds, nu=options.kernel_nu)
+            if options.trend:  # + a linear trend (Bayesian linear regression): every run informs the slopes
+                shape = shape + ConstantKernel(0.1, (1e-4, 1e2)) * DotProduct(sigma_0=1.0, sigma_0_bounds="fixed")
+            kernel = shape + WhiteKernel(max(0.1, 1.5 * floor), (floor, 2.0))
             optimizer, restarts = "fmin_l_bfgs_b", options.restarts
         else:
             optimizer, restarts = None, 0
@@ -133,7 +135,9 @@ class Model:
 
     @property
     def length_scales(self) -> np.ndarray:
-        return np.atleast_1d(self.kernel.k1.k2.length_scale).astype(float)
+        shape = self.kernel.k1.k1 if hasattr(self.kernel.k1, "k1") and hasattr(self.kernel.k1.k1, "k2") \
+            and hasattr(self.kernel.k1.k1.k2, "length_scale") else self.kernel.k1
+        return np.atleast_1d(shape.k2.length_scale).astype(float)
 
     def posterior(self, Z: np.ndarray) -> Posterior:
         mean, sd = self.gp.predict(np.atleast_2d(Z), return_std=True)
@@ -399,14 +403,14 @@ class Strategy(_Strategy):
         return ss, sum(len(v) - 1 for v in groups.values() if len(v) > 1)
 
     def _noise_floor(self, X: np.ndarray, y: np.ndarray) -> float:
-        """A lower limit of the seed variance from repeated settings (0 with fewer than 2 degrees of
-        freedom): the lower quartile of its sampling distribution, s^2_pooled * chi2_{0.25, df} / df.
-        Without it a GP with few runs in many dimensions explains seed noise as shape and grows
-        overconfident."""
+        """A lower limit of the seed variance from repeated settings (0 without replicates): the
+        median of its sampling distribution, s^2_pooled * chi2_{0.5, df} / df. Without it a GP with
+        few runs in many dimensions explains seed noise as shape and grows overconfident (measured:
+        half the true seed sd at 2 deg noise, and calibrations 1.2-1.6 deg off, stopped as sure)."""
         ss, df = self._replicates(X, y)
-        if df < MIN_REPLICATE_DF or ss <= 0:
+        if df < 1 or ss <= 0:
             return 0.0
-        return ss / df * float(stats.chi2.ppf(0.25, df)) / df
+        return ss / df * float(stats.chi2.ppf(0.5, df)) / df
 
     def _fit(self, X: np.ndarray, y: np.ndarray) -> Model:
         return Model(X, y, self.options, noise_floor_var=self._noise_floor(X, y))
