@@ -370,7 +370,8 @@ class Strategy(_Strategy):
         n = self.initial_size(self.cfg, self.options)
         k = len(active)
         if self.options.initial_design == "sobol":
-            unit = qmc.Sobol(d=k, scramble=True, seed=self.cfg.study.seed).random(n)
+            # the first n points of a scrambled Sobol sequence (its next power of two, truncated)
+            unit = qmc.Sobol(d=k, scramble=True, seed=self.cfg.study.seed).random_base2(int(math.ceil(math.log2(n))))[:n]
             name = "scrambled Sobol"
         else:
             unit = qmc.LatinHypercube(d=k, seed=self.cfg.study.seed).random(n)
@@ -545,18 +546,24 @@ class Strategy(_Strategy):
 
     def _budget_message(self, best: dict[str, Any], noise_sd: float, margin: float, reserve: int,
                         verification_margin: float) -> str:
+        """Why the search stopped on budget, and the budget the measured noise calls for: the runs'
+        worth of information the stop rule needs at the candidate, n = (z tau / gap)^2 with gap the
+        room left between the candidate's mean and the margin (the whole margin if it proves on
+        target), plus a TOST's runs at the same noise."""
+        from demcal.doe import equivalence_runs_needed
+
         opt = self.options
         z = stats.norm.ppf(0.5 + opt.probability / 2)
-        gap = margin - abs(best["mean"] - self.core.target)
+        off = abs(best["mean"] - self.core.target)
+        gap = margin - off
         now = noise_sd**2 / max(best["sd"] ** 2, 1e-12)  # runs' worth of information at the candidate
         head = (f"the budget strategy.max_runs = {opt.max_runs} is spent ({self._used} runs, {reserve} kept for "
                 f"verification) at P = {best['probability']:.3f} < {opt.probability}")
         if gap <= 0:
-            return head + (f"; the best setting is predicted {best['mean']:.2f} deg, outside +-{margin:g} of the target: "
-                           "more runs may move it, or the ranges do not bracket the target")
+            head += (f"; the best setting is predicted {best['mean']:.2f} deg, {off:.2f} deg from the target (more than "
+                     f"the +-{margin:g} deg placement margin): more runs may move it, or the ranges miss the target")
+            gap = margin
         need = max(0.0, (z * noise_sd / gap) ** 2 - now)
-        from demcal.doe import equivalence_runs_needed
-
         verify = equivalence_runs_needed(noise_sd, verification_margin, bias=margin / 2, alpha=self.cfg.verification.alpha)
         total = int(math.ceil(self._used + need + verify))
         return head + (f"; at the measured seed sd {noise_sd:.3g} deg about {int(math.ceil(need))} more runs near the "

@@ -1,0 +1,285 @@
+"""The surrogate strategy on a planted noisy surface (the analytic runner): it calibrates, stops by
+its rule, records why each run was chosen, reports its uncertainty; its options are checked
+before any run; kill -9 mid-sequence and resume gives the same calibrated set; a Dask cluster
+runs its batches."""
+
+from __future__ import annotations
+
+import copy
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+
+import pytest
+
+from demcal.study.runners import planted_response
+from demcal.study.store import StudyStore
+from study_helpers import PLANTED, TABLE2, study_dict, write_toml
+
+# a noisy planted surface whose target lies inside the box (X2, X3, X5 matter, with an interaction)
+NOISY = {**copy.deepcopy(PLANTED), "intercept": 32.0, "noise_sd": 0.6,
+         "linear": {**PLANTED["linear"], "tea_tea_static_friction": 2.0, "tea_tea_rolling_friction": 1.5,
+                    "tea_pvc_static_friction": 1.0},
+         "interactions": {"tea_tea_static_friction*tea_tea_rolling_friction": 0.6}}
+MARGIN = 1.0
+
+
+def surrogate_study(**changes) -> dict:
+    data = study_dict(runner_options=copy.deepcopy(NOISY), strategy={"name": "surrogate", "max_runs": 60, "batch": 2},
+                      verification={"margin_deg": MARGIN}, study={"name": "surrogate", "seed": 5})
+    for key, value in changes.items():
+        data[key] = {**data[key], **value} if isinstance(value, dict) and isinstance(data.get(key), dict) else value
+    return data
+
+
+def noise_free(params: dict, options: dict = NOISY) -> float:
+    return planted_response(params, 0, None, **{**options, "noise_sd": 0.0})["angle_deg"]
+
+
+@pytest.fixture(scope="module")
+def surrogate_run(tmp_path_factory):
+    from demcal.study.config import parse_study_config
+    from demcal.study.study import run_study
+
+    directory = tmp_path_factory.mktemp("surrogate") / "study"
+    result = run_study(parse_study_config(surrogate_study()), directory, inline=True)
+    with StudyStore(directory) as store:
+        stages = {s["name"]: s for s in store.stages()}
+        runs = store.runs()
+    return result, stages, runs, directory
+
+
+def test_the_surrogate_calibrates_a_planted_noisy_surface(surrogate_run):
+    result, stages, runs, _ = surrogate_run
+    assert result.strategy == "surrogate"
+    assert {"tea_tea_static_friction", "tea_tea_rolling_friction"} <= set(result.significant)
+    # the noise-free angle at the calibrated set lies within the placement margin (half the verification's)
+    assert abs(noise_free(result.calibrated) - 32.62) < MARGIN / 2
+    u = result.calibration.uncertainty
+    assert u["stop"] == "reached" and u["probability"] >= 0.95
+    assert 0.3 < u["seed_sd_deg"] < 1.0  # the planted seed sd is 0.6
+    assert 0 < u["posterior_sd_deg"] < MARGIN / 2
+    # the calibrated set is one of many: each searched factor's range along the target contour
+    assert set(u["contour_ranges"]) == set(result.significant)
+    ranges = {n: (lo, hi) for n, lo, hi in TABLE2}
+    for name, (low, high) in u["contour_ranges"].items():
+        assert ranges[name][0] - 1e-9 <= low < high <= ranges[name][1] + 1e-9
+    # the non-significant factors sit at their middle level
+    middles = {n: 0.5 * (lo + hi) for n, lo, hi in TABLE2}
+    for name in set(middles) - set(result.significant):
+        assert result.calibrated[name] == pytest.approx(middles[name])
+    # verified by the equivalence test at fresh seeds, the t-test reported beside it
+    v = result.verification
+    assert v["decided_by"] == "equivalence" and v["verified"] and v["equivalence"]["equivalent"]
+    assert v["margin_deg"] == MARGIN and "p" in v["test"]
+    # at most max_runs in all, the sequence in batches of 2 after the 12 screening runs
+    assert len(runs) <= 60 and sum(r.stage == "screening" for r in runs) == 12
+
+
+def test_every_run_of_the_sequence_says_why(surrogate_run):
+    _, stages, runs, _ = surrogate_run
+    surrogate = stages["surrogate"]
+    sequence = surrogate["sequence"]
+    assert sequence and [s["point"] for s in sequence] == list(range(1, len(sequence) + 1))
+    assert {s["kind"] for s in sequence} <= {"candidate", "replicate", "variance"}
+    assert sequence[0]["kind"] == "candidate" and sequence[1]["kind"] == "replicate"  # the noise is measured
+    assert all(s["reason"] and s["angles_deg"] for s in sequence)
+    assert [s["batch"] for s in sequence] == sorted(s["batch"] for s in sequence)
+    whats = [d["what"] for d in surrogate["decisions"]]
+    for what in ("surrogate inputs", "placement margin", "batch size", "stop", "calibrated set"):
+        assert what in whats
+    model = surrogate["result"]["model"]
+    assert "Matern" in model["kernel"] and "WhiteKernel" in model["kernel"] and len(model["length_scales"]) == 6
+    # the report's GP maps: every pair of searched factors, mean and sd on a grid
+    grids = surrogate["result"]["grids"]
+    k = len(surrogate["result"]["active"])
+    assert len(grids) == k * (k - 1) // 2 and all(len(g["mean"]) == len(g["sd"]) == 31 for g in grids)
+
+
+def test_verification_seeds_are_never_used_elsewhere(surrogate_run):
+    _, _, runs, _ = surrogate_run
+    verification = {r.seed for r in runs if r.stage == "verification"}
+    others = {r.seed for r in runs if r.stage != "verification"}
+    assert verification and not verification & others
+    assert len(verification) == sum(r.stage == "verification" for r in runs)
+
+
+def test_the_budget_stop_says_how_many_runs_it_would_take(tmp_path):
+    from demcal.study.config import parse_study_config
+    from demcal.study.study import run_study
+
+    noisy = {**NOISY, "noise_sd": 3.0}
+    data = surrogate_study(runner_options=noisy, strategy={"name": "surrogate", "max_runs": 24, "batch": 2},
+                           verification={"margin_deg": 1.0, "max_runs": 8})
+    result = run_study(parse_study_config(data), tmp_path / "s", inline=True)
+    with StudyStore(tmp_path / "s") as store:
+        runs = store.runs()
+        stop = next(d for d in store.stage("surrogate")["decisions"] if d["what"] == "stop")
+    assert stop["value"] == "budget"
+    assert "strategy.max_runs = 24 is spent" in stop["reason"] and "would reach it: strategy.max_runs = " in stop["reason"]
+    needed = int(stop["reason"].split("would reach it: strategy.max_runs = ")[1].split()[0])
+    assert needed > 24
+    assert len(runs) <= 24 and not result.verified
+
+
+def test_an_unreachable_target_stops_early_and_says_so(tmp_path):
+    from demcal.study.config import parse_study_config
+    from demcal.study.study import run_study
+
+    high = {**NOISY, "intercept": 45.0, "noise_sd": 0.3}  # every setting gives 40-50 deg
+    result = run_study(parse_study_config(surrogate_study(runner_options=high)), tmp_path / "s", inline=True)
+    assert result.calibration.uncertainty["stop"] == "unreachable"
+    with StudyStore(tmp_path / "s") as store:
+        stop = next(d for d in store.stage("surrogate")["decisions"] if d["what"] == "stop")
+        runs = store.runs()
+    assert "outside what the box can give" in stop["reason"] and "bracket the target" in stop["reason"]
+    assert len(runs) < 30 and not result.verified
+
+
+def test_space_filling_over_all_factors(tmp_path):
+    from demcal.study.config import parse_study_config
+    from demcal.study.study import run_study
+
+    data = surrogate_study(strategy={"name": "surrogate", "inputs": "all", "initial_runs": 14, "max_runs": 60,
+                                     "batch": 2})
+    result = run_study(parse_study_config(data), tmp_path / "s", inline=True)
+    with StudyStore(tmp_path / "s") as store:
+        counts = store.counts()
+        initial = store.stage("initial")
+    assert "screening" not in counts and counts["initial"] == {"finished": 14}
+    assert initial["design"] == "sobol" and len(result.significant) == 6
+    assert abs(noise_free(result.calibrated) - 32.62) < MARGIN
+
+
+# --- bad options: one error line each, before any run --------------------------------------------
+
+
+def run_cli(monkeypatch, capsys, *args: str) -> tuple[int, str]:
+    from demcal import cli
+
+    monkeypatch.setattr(sys, "argv", ["demcal", *args])
+    with pytest.raises(SystemExit) as info:
+        cli.main()
+    return info.value.code, capsys.readouterr().err
+
+
+BAD_OPTIONS = {
+    "unknown strategy": ({"strategy": {"name": "bayes"}}, "strategy.name", "unknown strategy 'bayes'; use one of: paper, surrogate"),
+    "unknown key": ({"strategy": {"name": "surrogate", "max_run": 50}}, "strategy.max_run", "unknown key"),
+    "budget too small": ({"strategy": {"name": "surrogate", "max_runs": 15}}, "strategy.max_runs",
+                         "cannot hold the initial design (12 runs)"),
+    "bad literal": ({"strategy": {"name": "surrogate", "inputs": "some"}}, "strategy.inputs", "significant"),
+    "probability": ({"strategy": {"name": "surrogate", "probability": 1.5}}, "strategy.probability", "lower it"),
+    "prior outside": ({"strategy": {"name": "surrogate", "prior": {"tea_tea_static_friction": 1.3}}},
+                      "strategy.prior.tea_tea_static_friction", "outside the factor's range"),
+    "prior unknown": ({"strategy": {"name": "surrogate", "prior": {"tea_tea_friction": 0.9}}},
+                      "strategy.prior.tea_tea_friction", "not a study factor"),
+    "placement wider": ({"strategy": {"name": "surrogate", "margin_deg": 3.0}, "verification": {"margin_deg": 2.0}},
+                        "strategy.margin_deg", "wider than the verification margin"),
+    "paper section": ({"strategy": {"name": "surrogate"}, "steepest_ascent": {"steps": 5}}, "steepest_ascent",
+                      "belongs to the paper strategy"),
+    "paper key": ({"strategy": {"name": "paper", "max_runs": 60}}, "strategy.max_runs", "unknown key"),
+    "length scales": ({"strategy": {"name": "surrogate", "length_scale_bounds": [2.0, 1.0]}}, "strategy",
+                      "0 < low < high"),
+    "verification max": ({"verification": {"runs": 10, "max_runs": 5}}, "verification", "below runs"),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_OPTIONS))
+def test_bad_strategy_options_give_one_error_line_before_any_run(case, tmp_path, monkeypatch, capsys):
+    change, field, text = BAD_OPTIONS[case]
+    data = study_dict(**change)
+    path = write_toml(data, tmp_path / "bad.toml")
+    study_dir = tmp_path / "study"
+    code, err = run_cli(monkeypatch, capsys, "calibrate", str(path), "--dir", str(study_dir), "--quiet")
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert code == 2 and len(lines) == 1, err
+    assert lines[0].startswith(f"error: {field}") and text in lines[0], lines[0]
+    assert "Traceback" not in err and not study_dir.exists()
+
+
+# --- kill -9 mid-sequence, resume ------------------------------------------------------------------
+
+
+def finished_runs(db) -> dict[str, tuple[float, float, str]]:
+    if not db.exists():
+        return {}
+    try:
+        with sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=5) as conn:
+            rows = conn.execute("SELECT run_id, started_at, finished_at, stage FROM runs WHERE status = 'finished'"
+                                ).fetchall()
+    except sqlite3.OperationalError:
+        return {}
+    return {r[0]: (r[1], r[2], r[3]) for r in rows}
+
+
+@pytest.mark.timeout(240)
+def test_sigkill_mid_sequence_then_resume_gives_the_same_calibrated_set(tmp_path, surrogate_run):
+    uninterrupted, reference_stages, reference_runs, _ = surrogate_run
+    # the same study (same seeds, batch 2) with simulated run time, two local workers
+    config = write_toml(surrogate_study(runner_options={**NOISY, "sleep_s": 0.15}), tmp_path / "study.toml")
+    study_dir = tmp_path / "study"
+    command = [sys.executable, "-m", "demcal.cli", "calibrate", str(config), "--dir", str(study_dir),
+               "--workers", "2", "--quiet"]
+    db = study_dir / "study.sqlite"
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+    try:
+        deadline = time.time() + 150
+        # the 12 screening runs, then kill inside the surrogate's batches
+        while sum(stage == "surrogate" for *_, stage in finished_runs(db).values()) < 3:
+            assert process.poll() is None, process.stderr.read().decode()
+            assert time.time() < deadline, "study did not progress"
+            time.sleep(0.05)
+        os.kill(process.pid, signal.SIGKILL)
+        process.wait(timeout=30)
+    finally:
+        try:  # the pool's worker processes of the killed study (same session), by group id
+            os.killpg(process.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+    before = finished_runs(db)
+    with StudyStore(study_dir) as store:
+        assert store.meta("status") == "running" and store.meta("calibrated") is None
+    rerun = subprocess.run(command, capture_output=True, text=True, timeout=200)
+    assert rerun.returncode == 0, rerun.stderr
+    with StudyStore(study_dir) as store:
+        runs = store.runs()
+        calibrated = store.meta("calibrated")
+        stages = {s["name"]: s for s in store.stages()}
+    after = {r.run_id: r for r in runs}
+    for run_id, (started, finished, _) in before.items():  # no finished run was run again
+        assert (after[run_id].started_at, after[run_id].finished_at) == (started, finished)
+    assert all(r.status == "finished" and r.executions == 1 for r in runs)
+    assert len({(r.stage, r.point, r.replicate) for r in runs}) == len(runs)
+    # the same calibrated set, the same sequence of runs as the uninterrupted (inline) study
+    assert calibrated == uninterrupted.calibrated
+    assert sorted((r.stage, r.point, r.seed) for r in runs) == sorted((r.stage, r.point, r.seed) for r in reference_runs)
+    assert [s["params"] for s in stages["surrogate"]["sequence"]] == \
+        [s["params"] for s in reference_stages["surrogate"]["sequence"]]
+    assert stages["verification"]["values_deg"] == reference_stages["verification"]["values_deg"]
+    assert (study_dir / "report.html").is_file()
+
+
+# --- a Dask cluster runs the batches ---------------------------------------------------------------
+
+
+@pytest.mark.timeout(240)
+def test_a_dask_local_cluster_runs_the_surrogate_batches(tmp_path, surrogate_run):
+    distributed = pytest.importorskip("distributed")
+    from demcal.study.config import parse_study_config
+    from demcal.study.study import run_study
+
+    uninterrupted, _, _, _ = surrogate_run
+    cfg = parse_study_config(surrogate_study(runner_options={**NOISY, "sleep_s": 0.05}))
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                                  silence_logs=50) as cluster, distributed.Client(cluster) as client:
+        worker_pids = set(client.run(os.getpid).values())
+        result = run_study(cfg, tmp_path / "s", dask=client)
+    with StudyStore(tmp_path / "s") as store:
+        runs = store.runs("surrogate")
+    pids = {int(r.host.split(":")[1]) for r in runs}
+    assert pids <= worker_pids and len(pids) == 2  # both workers ran the batches
+    assert result.calibrated == uninterrupted.calibrated
