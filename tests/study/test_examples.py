@@ -39,7 +39,14 @@ def test_examples_parse_with_the_papers_factors(name):
         assert ranges["tea_pvc_static_friction"] == (0.3, 0.7)
         assert cfg.runner_options == {"response": "angle_all_round_deg"}
     assert cfg.target.value_deg == 32.62
-    assert (cfg.screening.runs, cfg.steepest_ascent.steps, cfg.box_behnken.center_points, cfg.verification.runs) == (12, 5, 5, 5)
+    assert (cfg.screening.runs, cfg.verification.runs) == (12, 5)
+    if name == "tea-paper.toml":  # the paper's chain and its t-test
+        assert cfg.strategy_name == "paper" and cfg.verification_test == "t-test"
+        assert (cfg.steepest_ascent.steps, cfg.box_behnken.center_points) == (5, 5)
+    else:  # the default: the surrogate, verified by an equivalence test within +-2 deg (never wider)
+        assert cfg.strategy_name == "surrogate" and cfg.verification_test == "equivalence"
+        assert cfg.margin_deg == 2.0 and cfg.strategy_options.batch == 2
+        assert cfg.strategy_options.max_runs >= 60 and cfg.verification_max_runs <= cfg.strategy_options.max_runs
 
 
 def test_paper_study_rig_is_the_papers_setup():
