@@ -132,3 +132,67 @@ def test_report_of_a_study_stopped_after_the_screening(planted_study, tmp_path):
     text = path.read_text()
     assert "has not finished yet" in text and "as Table 6" in text and "as Table 7" not in text
     assert all((partial / src).is_file() for src in checker.images)
+
+
+@pytest.fixture(scope="module")
+def surrogate_report(tmp_path_factory):
+    """A finished surrogate study (planted runner) and its report."""
+    from demcal.report import build_report
+    from demcal.study.config import parse_study_config
+    from demcal.study.study import run_study
+    from conftest import TABLE2
+
+    cfg = parse_study_config({
+        "runner": "demcal.study.runners:planted_response",
+        "runner_options": {"intercept": 32.0, "noise_sd": 0.4,
+                           "linear": {"tea_tea_static_friction": 2.0, "tea_tea_rolling_friction": 1.5,
+                                      "tea_pvc_static_friction": 0.1},
+                           "interactions": {"tea_tea_static_friction*tea_tea_rolling_friction": 0.5}},
+        "study": {"name": "report-surrogate", "seed": 4},
+        "materials": {"tea": {"density_kg_m3": 851.4, "shear_modulus_pa": 3.3e6, "poisson_ratio": 0.4},
+                      "pvc": {"density_kg_m3": 1200.0, "shear_modulus_pa": 1.8e10, "poisson_ratio": 0.45}},
+        "target": {"angle_deg": 32.62},
+        "factors": [{"name": n, "low": lo, "high": hi} for n, lo, hi in TABLE2],
+        "strategy": {"name": "surrogate", "max_runs": 50, "batch": 2},
+        "verification": {"margin_deg": 1.0},
+    })
+    directory = tmp_path_factory.mktemp("surrogate-report") / "study"
+    result = run_study(cfg, directory, inline=True)
+    path = build_report(directory)
+    checker = StrictChecker()
+    text = path.read_text()
+    checker.feed(text)
+    checker.close()
+    return path, text, checker, result
+
+
+def test_surrogate_report_shows_the_sequence_the_gp_maps_and_both_tests(surrogate_report):
+    path, text, checker, result = surrogate_report
+    assert checker.errors == [] and checker.stack == []
+    captions = " | ".join(checker.captions)
+    for expected in ("Run sequence (which point, why)", "Length scales", "Uncertainty of the calibrated set",
+                     "Equivalence test (TOST)", "(decides verified)", "t-test against the physical angle",
+                     "Contact parameters", "as Table 6"):
+        assert expected in captions, expected
+    for absent in ("as Table 7", "as Table 9", "as Table 10"):  # the paper's stages did not run
+        assert absent not in captions
+    assert any("surrogate-sequence" in s for s in checker.images)
+    maps = [s for s in checker.images if "/gp-" in s]
+    assert len(maps) == len(result.calibration.uncertainty["contour_ranges"]) * (
+        len(result.calibration.uncertainty["contour_ranges"]) - 1) // 2 and maps
+    assert any("verification-ci" in s for s in checker.images)
+    for src in checker.images:
+        assert (path.parent / src).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # the run sequence table has a row per run with its reason; the seed sd and the 95 % CI are quoted
+    assert text.count("the calibration candidate") >= 1 and "measured by repeated settings" in text
+    assert "Estimated seed sd" in text and "95 % CI of the mean" in text
+    assert "Gaussian-process calibration" in text and "Range along the target contour" in text
+    for name, value in result.calibrated.items():
+        assert f"{value:.5g}" in text
+
+
+def test_paper_report_keeps_its_sections_and_adds_the_equivalence_table(report):
+    _, text, checker, _ = report
+    captions = " | ".join(checker.captions)
+    assert "Equivalence test (TOST)" in captions and "t-test against the physical angle (the paper's) (decides verified)" in captions
+    assert "5. Verification (5 runs at the optimum)" in text and "Gaussian-process surrogate" not in text

@@ -126,3 +126,118 @@ def verification_chart(values: list[float], target: float, mean: float, path: Pa
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+KIND_COLOURS = {"candidate": "#1f4e79", "replicate": "#c55a11", "variance": "#2e7d32"}
+
+
+def sequence_chart(initial: list[float], sequence: list[dict[str, Any]], iterations: list[dict[str, Any]],
+                   target: float, margin: float, path: Path) -> Path:
+    """The surrogate's run sequence: every run's angle in run order (the initial design grey, then
+    each batch's points by why they were chosen, with the angle the model predicted there), the
+    target and the placement margin; below, the stop rule's probability after each batch."""
+    plt = _plt()
+    fig, (ax, bx) = plt.subplots(2, 1, figsize=(7.2, 5.4), dpi=110, sharex=True,
+                                 gridspec_kw={"height_ratios": [2.2, 1]})
+    n0 = len(initial)
+    ax.plot(np.arange(1, n0 + 1), initial, "o", color="#999999", ms=4, label="initial design")
+    x = n0
+    for kind, colour in KIND_COLOURS.items():
+        xs, ys, pm, ps = [], [], [], []
+        position = n0
+        for row in sequence:
+            for angle in row["angles_deg"]:
+                position += 1
+                if row["kind"] == kind:
+                    xs.append(position)
+                    ys.append(angle)
+                    pm.append(row["predicted_deg"])
+                    ps.append(row["predicted_sd_deg"])
+        if xs:
+            ax.errorbar(xs, pm, yerr=1.96 * np.asarray(ps), fmt="none", ecolor=colour, alpha=0.35, lw=3)
+            ax.plot(xs, ys, "o", color=colour, ms=5, label=kind)
+        x = max(x, position)
+    ax.axhline(target, color="#c00000", ls="--", lw=1, label=f"target {target:g} deg")
+    ax.axhspan(target - margin, target + margin, color="#c00000", alpha=0.08, label=f"+-{margin:g} deg")
+    ax.set_ylabel("repose angle (deg)")
+    ax.legend(fontsize=7, ncol=3, loc="best")
+    ax.set_title("Run sequence (bars: the model's 95 % band where the run was planned)", fontsize=9)
+    runs = [it["runs_used"] for it in iterations]
+    bx.plot(runs, [it["probability"] for it in iterations], "s-", color="#1f4e79", ms=4)
+    bx.axhline(0.95, color="#c00000", ls=":", lw=1)
+    bx.set_ylim(0, 1.02)
+    bx.set_xlabel("runs so far")
+    bx.set_ylabel("P(within margin)")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def gp_map(grid: dict[str, Any], target: float, calibrated: dict[str, float], runs: list[dict[str, float]],
+           path: Path, names: dict[str, str] | None = None) -> Path:
+    """The GP's mean (with the target contour) and sd over one pair of searched factors, the others at
+    the calibrated set; the calibrated point (star) and the runs on that slice (dots)."""
+    plt = _plt()
+    names = names or {}
+    fig, axes = plt.subplots(1, 2, figsize=(9.0, 3.8), dpi=110)
+    if len(grid["pair"]) == 1:
+        name = grid["pair"][0]
+        xs, mean, sd = np.asarray(grid["axes"][0]), np.asarray(grid["mean"]), np.asarray(grid["sd"])
+        axes[0].plot(xs, mean, color="#1f4e79")
+        axes[0].fill_between(xs, mean - 1.96 * sd, mean + 1.96 * sd, color="#1f4e79", alpha=0.2)
+        axes[0].axhline(target, color="#c00000", ls="--")
+        axes[0].plot([calibrated[name]], [target], "*", ms=14, color="#c00000")
+        axes[0].set_xlabel(names.get(name, name), fontsize=8)
+        axes[0].set_ylabel("repose angle (deg)")
+        axes[1].plot(xs, sd, color="#1f4e79")
+        axes[1].set_xlabel(names.get(name, name), fontsize=8)
+        axes[1].set_ylabel("posterior sd (deg)")
+    else:
+        a, b = grid["pair"]
+        xa, xb = np.asarray(grid["axes"][0]), np.asarray(grid["axes"][1])
+        for ax, field, title, cmap in ((axes[0], "mean", "GP mean (deg)", "viridis"),
+                                       (axes[1], "sd", "GP posterior sd (deg)", "magma")):
+            z = np.asarray(grid[field])
+            filled = ax.contourf(xa, xb, z, levels=14, cmap=cmap)
+            fig.colorbar(filled, ax=ax, shrink=0.9)
+            mean = np.asarray(grid["mean"])
+            if mean.min() <= target <= mean.max():
+                ax.contour(xa, xb, mean, levels=[target], colors="white" if field == "mean" else "#00c0ff",
+                           linewidths=2)
+            if runs:
+                ax.plot([r[a] for r in runs], [r[b] for r in runs], "o", ms=4, mfc="none", mec="white"
+                        if field == "mean" else "#00c0ff")
+            ax.plot([calibrated[a]], [calibrated[b]], "*", ms=15, color="#c00000", mec="white")
+            ax.set_xlabel(names.get(a, a), fontsize=8)
+            ax.set_ylabel(names.get(b, b), fontsize=8)
+            ax.set_title(title, fontsize=9)
+    fig.suptitle(f"target contour {target:g} deg (line), calibrated set (star), runs on the slice (circles)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def verification_ci_chart(values: list[float], target: float, margin: float, mean: float, ci95: list[float],
+                          ci_tost: list[float], path: Path) -> Path:
+    """Verification runs with their mean, its 95 % CI and the TOST's (1 - 2 alpha) CI against the
+    target and its equivalence margin."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6.4, 3.4), dpi=110)
+    runs = np.arange(1, len(values) + 1)
+    ax.axhspan(target - margin, target + margin, color="#2e7d32", alpha=0.10, label=f"target +-{margin:g} deg")
+    ax.axhline(target, color="#c00000", ls="--", lw=1, label=f"physical {target:g} deg")
+    ax.plot(runs, values, "o", color="#1f4e79", ms=4, label="verification runs")
+    right = len(values) + 1.5
+    ax.errorbar([right], [mean], yerr=[[mean - ci95[0]], [ci95[1] - mean]], fmt="s", color="#1f4e79", capsize=5,
+                label="mean, 95 % CI")
+    ax.errorbar([right + 0.8], [mean], yerr=[[mean - ci_tost[0]], [ci_tost[1] - mean]], fmt="D", color="#c55a11",
+                capsize=5, label="TOST CI")
+    ax.set_xlabel("run")
+    ax.set_ylabel("repose angle (deg)")
+    ax.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path

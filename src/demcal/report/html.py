@@ -112,12 +112,19 @@ def build_report(study_dir: str | Path) -> Path:
             surfaces.append({"pair": f"{a} x {b}", "png": _rel(path, study_dir),
                              "names": f"{code_to_name.get(a, a)} x {code_to_name.get(b, b)}"})
 
+    gp_maps = _surrogate_figures(stages, study_dir, fig_dir, figs)
+
     verification = stages.get("verification")
     if verification:
         test = verification["test"]
         figs["verification"] = _rel(figures.verification_chart(verification["values_deg"], verification["target_deg"],
                                                                 test.get("mean", sum(verification["values_deg"]) / len(verification["values_deg"])),
                                                                 fig_dir / "verification.png"), study_dir)
+        tost = verification.get("equivalence")
+        if tost and tost.get("ci95") and tost.get("ci_tost"):
+            figs["verification_ci"] = _rel(figures.verification_ci_chart(
+                verification["values_deg"], verification["target_deg"], verification["margin_deg"], tost["mean"],
+                tost["ci95"], tost["ci_tost"], fig_dir / "verification-ci.png"), study_dir)
 
     pictures = _pictures(stages, study_dir)
     particle = config.get("study", {}).get("particle_material", "tea")
@@ -128,7 +135,7 @@ def build_report(study_dir: str | Path) -> Path:
     exports: dict[str, str] = {}
     liggghts = ""
     if calibrated:
-        significant = screening.get("significant", []) if screening else []
+        significant = meta.get("calibrated_factors") or (screening.get("significant", []) if screening else [])
         params = ParameterSet.from_study(materials, calibrated, significant,
                                          notes=(f"study {config.get('study', {}).get('name', '')}: calibrated against the "
                                                 f"physical repose angle {meta.get('target', {}).get('angle_deg')} deg",))
@@ -147,7 +154,9 @@ def build_report(study_dir: str | Path) -> Path:
     context = {
         "config": config, "meta": meta, "stages": stages, "figs": figs, "surfaces": surfaces, "pictures": pictures,
         "materials": materials, "calibrated": calibrated, "exports": exports, "liggghts": liggghts,
-        "counts": counts, "n_runs": len(runs), "n_finished": sum(r.status == "finished" for r in runs),
+        "counts": counts, "n_runs": len(runs), "gp_maps": gp_maps,
+        "calibrated_factors": meta.get("calibrated_factors") or (screening or {}).get("significant", []),
+        "strategy": meta.get("strategy", "paper"), "uncertainty": meta.get("uncertainty") or {}, "n_finished": sum(r.status == "finished" for r in runs),
         "run_time_s": sum(wall), "alpha": alpha, "titles": PARAMETER_TITLES, "codes": codes,
         "generated": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
         "decisions": [(name, d) for name in order if stages.get(name) for d in stages[name].get("decisions", [])],
@@ -158,6 +167,34 @@ def build_report(study_dir: str | Path) -> Path:
     out = study_dir / "report.html"
     out.write_text(html)
     return out
+
+
+def _surrogate_figures(stages: dict[str, Any], study_dir: Path, fig_dir: Path, figs: dict[str, str]) -> list[dict]:
+    """The surrogate's run sequence and its GP maps (mean with the target contour, sd) per pair."""
+    surrogate = stages.get("surrogate")
+    if not surrogate:
+        return []
+    first = stages.get("screening") or stages.get("initial") or {}
+    initial = [a for row in first.get("runs", []) for a in row.get("angles_deg", [])]
+    result = surrogate.get("result") or {}
+    margin = result.get("margin_deg")
+    if not margin:
+        placement = next((d for d in surrogate.get("decisions", []) if d["what"] == "placement margin"), None)
+        margin = float(placement["value"]) if placement else 0.0
+    figs["sequence"] = _rel(figures.sequence_chart(initial, surrogate.get("sequence", []), surrogate.get("iterations", []),
+                                                   surrogate["target_deg"], margin, fig_dir / "surrogate-sequence.png"),
+                            study_dir)
+    maps = []
+    calibrated = result.get("params") or {}
+    for grid in result.get("grids", []):
+        pair = grid["pair"]
+        others = [n for n in result.get("active", []) if n not in pair]
+        on_slice = [row["params"] for row in surrogate.get("sequence", [])
+                    if all(abs(row["params"].get(n, 0.0) - calibrated.get(n, 0.0)) < 1e-9 for n in others)]
+        path = figures.gp_map(grid, surrogate["target_deg"], calibrated, on_slice,
+                              fig_dir / f"gp-{'-'.join(pair)}.png", names=PARAMETER_TITLES)
+        maps.append({"pair": " x ".join(pair), "png": _rel(path, study_dir)})
+    return maps
 
 
 def _rel(path: Path, root: Path) -> str:
