@@ -49,6 +49,8 @@ def run_verification(core: StudyCore, calibration: Calibration, *, budget: int |
     alpha = cfg.verification.alpha
     first = cfg.verification.runs
     most = cfg.verification_max_runs if test == "equivalence" else first
+    if test == "equivalence" and cfg.verification.max_runs is None and budget is not None:
+        most = max(first, budget)  # no limit of its own: whatever the strategy's budget leaves
     decisions: list[Decision] = [Decision("equivalence margin", margin, f"+-{margin:g} deg: {cfg.margin_source()}")]
     if budget is not None and budget < most:
         limit = max(budget, min(2, most))

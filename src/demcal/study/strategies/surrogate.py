@@ -290,7 +290,8 @@ class Strategy(_Strategy):
                                "length_scales": dict(zip(names, model.length_scales.tolist()))})
             on_slice = len(y) - initial_count
             measured = self._replicates(X, y)[1] >= MIN_REPLICATE_DF or opt.batch == 1 and on_slice >= 2 * MIN_SEQUENTIAL
-            if best["probability"] >= opt.probability and on_slice >= MIN_SEQUENTIAL and measured:
+            if (best["probability"] >= opt.probability and on_slice >= MIN_SEQUENTIAL and measured
+                    and self._still_sure(model, best, X, y, target, verification_margin, margin)):
                 stop_kind = "reached"
                 stop_reason = (f"P(|angle - {target:g}| < {margin:g} deg) = {best['probability']:.3f} >= "
                                f"{opt.probability} at the candidate (predicted {best['mean']:.3f} +- {best['sd']:.3f} "
@@ -412,6 +413,29 @@ class Strategy(_Strategy):
         if df < 1 or ss <= 0:
             return 0.0
         return ss / df * float(stats.chi2.ppf(0.5, df)) / df
+
+    def _still_sure(self, model: Model, best: dict[str, Any], X: np.ndarray, y: np.ndarray, target: float,
+                    verification_margin: float, margin: float) -> bool:
+        """The stop rule again with a pessimistic seed noise where one run's noise is comparable to
+        the verification margin (replicate sd >= 0.75 margin): the upper quartile limit of the
+        replicate variance, s^2_pooled * df / chi2_{0.25, df}, where it exceeds the model's. There a
+        few replicates that happened to agree, and a model that learned its noise from them, would
+        stop the search sure of a set that is off by more than the verification can absorb
+        (measured at 2 deg noise: 0.875 of the calibrations within 0.8 deg without the check,
+        0.975 with it). Quieter models keep their own noise (the check would only cost runs)."""
+        ss, df = self._replicates(X, y)
+        if df < 1 or ss <= 0 or math.sqrt(ss / df) < 0.75 * verification_margin:
+            return True
+        pessimistic = ss / df * df / float(stats.chi2.ppf(0.25, df))
+        if pessimistic <= model.noise_var:
+            return True
+        from sklearn.gaussian_process.kernels import WhiteKernel
+
+        kernel = model.kernel.k1 + WhiteKernel(pessimistic / model.y_scale**2, "fixed")
+        refit = Model(model.X, model.y, self.options, kernel=kernel)
+        probability = float(within(refit.posterior(best["x"][None, :]), target, margin)[0])
+        best["pessimistic_probability"] = probability
+        return probability >= self.options.probability
 
     def _fit(self, X: np.ndarray, y: np.ndarray) -> Model:
         return Model(X, y, self.options, noise_floor_var=self._noise_floor(X, y))
