@@ -4,12 +4,15 @@
 Runs the README's main command (examples/tea-quick.toml, shipped as package data) in a
 subprocess in a fresh study directory, times it, then reads the study's SQLite store and
 prints one JSON document: total wall time, runs per stage (finished / failed), the mean
-and max wall time of one run, the significant factors, the response-surface model and R²,
-the calibrated parameter set, the verification angles and p-value, and the machine.
+and max wall time of one run, the strategy, the significant factors, the response-surface model
+and R² (paper) or the surrogate's stop, seed sd and posterior sd, the calibrated parameter set,
+the verification (runs, margin, mean, 95 % CI, TOST p and decision, t-test p, verified), and the
+machine.
 
     python benchmarks/calibrate_wall_time.py [--dir DIR] [--workers N] [-- extra calibrate args]
 
-Issue 6's target is under 20 minutes on this 2-core machine (a benchmark, not a timed test).
+Issue 10's target: verified in under 20 minutes on this 2-core machine (40 while the quick
+preset's seed sd stays above 2.5 deg); a benchmark, not a timed test.
 """
 
 from __future__ import annotations
@@ -60,10 +63,25 @@ def main() -> None:
             out["failed_errors"] = [f"{r.stage} p{r.point}: {(r.error or '').splitlines()[0][:160]}"
                                     for r in runs if r.status == "failed"]
             stages = {s["name"]: s for s in store.stages()}
+            out["strategy"] = store.meta("strategy", "paper")
         if "box_behnken" in stages:
             analysis = stages["box_behnken"]["analysis"]
-            out["surface"] = {"model": analysis.get("model"), "r2": analysis.get("r2"),
+            out["surface"] = {"model": analysis.get("model"), "r2": analysis.get("fit", {}).get("r2"),
                               "model_p": analysis.get("model_p")}
+        if "surrogate" in stages:
+            result = stages["surrogate"].get("result") or {}
+            out["surrogate"] = {k: result.get(k) for k in ("stop", "seed_sd_deg", "posterior_sd_deg", "predicted_deg",
+                                                           "probability", "margin_deg", "runs_used", "contour_ranges")}
+            out["surrogate"]["stop_reason"] = next((d["reason"] for d in stages["surrogate"]["decisions"]
+                                                    if d["what"] == "stop"), None)
+        if "verification" in stages:
+            v = stages["verification"]
+            tost = v.get("equivalence") or {}
+            out["verification"] = {"n": len(v["values_deg"]), "margin_deg": v.get("margin_deg"),
+                                   "mean_deg": tost.get("mean"), "ci95_deg": tost.get("ci95"),
+                                   "tost_p": tost.get("p"), "tost_decision": tost.get("decision"),
+                                   "t_test_p": v["test"].get("p"), "decided_by": v.get("decided_by"),
+                                   "verified": v.get("verified")}
         result = study_dir / "result.json"
         if result.exists():
             out["result"] = json.loads(result.read_text())  # significant, calibrated, verification
