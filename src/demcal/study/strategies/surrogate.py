@@ -297,7 +297,9 @@ class Strategy(_Strategy):
                                f"{opt.probability} at the candidate (predicted {best['mean']:.3f} +- {best['sd']:.3f} "
                                f"deg) after {self._used} runs")
                 break
-            reach = self._reachable(model, candidates, target)
+            # only once the seed noise is measured: an early model that explains noise as shape
+            # can put the whole box on one side of the target by mistake
+            reach = self._reachable(model, candidates, target) if measured and on_slice >= MIN_SEQUENTIAL else None
             if reach is not None:
                 stop_kind, stop_reason = "unreachable", reach
                 break
@@ -416,18 +418,18 @@ class Strategy(_Strategy):
 
     def _still_sure(self, model: Model, best: dict[str, Any], X: np.ndarray, y: np.ndarray, target: float,
                     verification_margin: float, margin: float) -> bool:
-        """The stop rule again with a pessimistic seed noise where one run's noise is comparable to
-        the verification margin (replicate sd >= 0.75 margin): the upper quartile limit of the
-        replicate variance, s^2_pooled * df / chi2_{0.25, df}, where it exceeds the model's. There a
+        """The stop rule again with a pessimistic seed noise where one run's noise may be as large
+        as the verification margin: the upper quartile limit of the replicate variance,
+        s^2_pooled * df / chi2_{0.25, df}, where it exceeds the model's and the margin. There a
         few replicates that happened to agree, and a model that learned its noise from them, would
         stop the search sure of a set that is off by more than the verification can absorb
         (measured at 2 deg noise: 0.875 of the calibrations within 0.8 deg without the check,
         0.975 with it). Quieter models keep their own noise (the check would only cost runs)."""
         ss, df = self._replicates(X, y)
-        if df < 1 or ss <= 0 or math.sqrt(ss / df) < 0.75 * verification_margin:
+        if df < 1 or ss <= 0:
             return True
         pessimistic = ss / df * df / float(stats.chi2.ppf(0.25, df))
-        if pessimistic <= model.noise_var:
+        if pessimistic <= model.noise_var or math.sqrt(pessimistic) < verification_margin:
             return True
         from sklearn.gaussian_process.kernels import WhiteKernel
 
@@ -549,12 +551,12 @@ class Strategy(_Strategy):
         return points, reasons
 
     def _reachable(self, model: Model, candidates: np.ndarray, target: float) -> str | None:
-        """A reason to stop when the whole box is predicted (95 %) above or below the target."""
+        """A reason to stop when the whole box is predicted (99 %) above or below the target."""
         post = model.posterior(candidates)
-        low, high = float(np.min(post.mean - 1.96 * post.sd)), float(np.max(post.mean + 1.96 * post.sd))
+        low, high = float(np.min(post.mean - 2.576 * post.sd)), float(np.max(post.mean + 2.576 * post.sd))
         if target < low or target > high:
             return (f"the target {target:g} deg lies outside what the box can give (predicted {low:.2f}..{high:.2f} deg "
-                    "at 95 % over all settings): widen or move the factor ranges so they bracket the target")
+                    "at 99 % over all settings): widen or move the factor ranges so they bracket the target")
         return None
 
     def _verification_reserve(self, noise_sd: float, verification_margin: float, margin: float) -> int:
