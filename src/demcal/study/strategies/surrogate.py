@@ -299,7 +299,7 @@ class Strategy(_Strategy):
                 break
             # only once the seed noise is measured: an early model that explains noise as shape
             # can put the whole box on one side of the target by mistake
-            reach = self._reachable(model, candidates, target) if measured and on_slice >= MIN_SEQUENTIAL else None
+            reach = self._reachable(model, candidates, target, y) if measured and on_slice >= MIN_SEQUENTIAL else None
             if reach is not None:
                 stop_kind, stop_reason = "unreachable", reach
                 break
@@ -550,11 +550,14 @@ class Strategy(_Strategy):
             points.append(DesignPoint(number, params, 1))
         return points, reasons
 
-    def _reachable(self, model: Model, candidates: np.ndarray, target: float) -> str | None:
-        """A reason to stop when the whole box is predicted (99 %) above or below the target."""
+    def _reachable(self, model: Model, candidates: np.ndarray, target: float, y: np.ndarray) -> str | None:
+        """A reason to stop when the whole box is predicted (99 %) above or below the target, and
+        the runs agree (95 % of them on that side): a model that took the effects for noise (a
+        flat mean, a small latent sd) must not declare a reachable target out of reach."""
         post = model.posterior(candidates)
         low, high = float(np.min(post.mean - 2.576 * post.sd)), float(np.max(post.mean + 2.576 * post.sd))
-        if target < low or target > high:
+        side = np.mean(y > target) if target < low else np.mean(y < target)
+        if (target < low or target > high) and side >= 0.95:
             return (f"the target {target:g} deg lies outside what the box can give (predicted {low:.2f}..{high:.2f} deg "
                     "at 99 % over all settings): widen or move the factor ranges so they bracket the target")
         return None
