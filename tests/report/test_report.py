@@ -140,8 +140,11 @@ def surrogate_report(tmp_path_factory):
     from demcal.report import build_report
     from demcal.study.config import parse_study_config
     from demcal.study.study import run_study
-    from conftest import TABLE2
 
+    # the paper's Table 2 (defined here: `conftest` is another module when the whole suite runs)
+    table2 = [("tea_tea_restitution", 0.01, 0.09), ("tea_tea_static_friction", 0.8, 1.0),
+              ("tea_tea_rolling_friction", 0.01, 0.2), ("tea_pvc_restitution", 0.01, 0.2),
+              ("tea_pvc_static_friction", 0.6, 0.8), ("tea_pvc_rolling_friction", 0.01, 0.05)]
     cfg = parse_study_config({
         "runner": "demcal.study.runners:planted_response",
         "runner_options": {"intercept": 32.0, "noise_sd": 0.4,
@@ -152,7 +155,7 @@ def surrogate_report(tmp_path_factory):
         "materials": {"tea": {"density_kg_m3": 851.4, "shear_modulus_pa": 3.3e6, "poisson_ratio": 0.4},
                       "pvc": {"density_kg_m3": 1200.0, "shear_modulus_pa": 1.8e10, "poisson_ratio": 0.45}},
         "target": {"angle_deg": 32.62},
-        "factors": [{"name": n, "low": lo, "high": hi} for n, lo, hi in TABLE2],
+        "factors": [{"name": n, "low": lo, "high": hi} for n, lo, hi in table2],
         "strategy": {"name": "surrogate", "max_runs": 50, "batch": 2},
         "verification": {"margin_deg": 1.0},
     })
