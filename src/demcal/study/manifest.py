@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields, is_dataclass
 from pathlib import Path
 from typing import Any
 
@@ -49,13 +49,21 @@ class ManifestError(ValueError):
     """A manifest that cannot be used (its reason is the message)."""
 
 
-def write_run_manifest(task: dict[str, Any], outcome: dict[str, Any], *, context_hash: str | None = None) -> Path | None:
+def _as_mapping(record: Any) -> dict[str, Any]:
+    """The study's typed records (RunTask, RunOutcome dataclasses) or plain dicts, as a mapping."""
+    if is_dataclass(record):
+        return {f.name: getattr(record, f.name) for f in fields(record)}
+    return dict(record)
+
+
+def write_run_manifest(task: Any, outcome: Any, *, context_hash: str | None = None) -> Path | None:
     """Write the manifest of a finished run into its folder (``task["out_dir"]``); return its path.
 
-    ``task`` is the executor's task (run_id, stage, point, replicate, params, seed, out_dir, runner),
+    ``task`` is the executor's task (a RunTask or a dict: run_id, stage, point, replicate, params, seed, out_dir, runner),
     ``outcome`` the finished outcome (result, started_at, finished_at, wall_time_s, host, engine_version).
     A manifest that cannot be written is a warning, not a lost run: the store still records the run.
     """
+    task, outcome = _as_mapping(task), _as_mapping(outcome)
     manifest = RunManifest(
         run_id=str(task["run_id"]), stage=str(task["stage"]), point=int(task["point"]),
         replicate=int(task["replicate"]), params={k: float(v) for k, v in task["params"].items()},
