@@ -79,3 +79,23 @@ def test_two_shells_warn_that_the_template_falls_apart(tmp_path, capsys):
     code, out, err = demcal(capsys, "particles", "fill", tmp_path / "two.stl", "--no-align")
     assert code == 0 and json.loads(out)["n_bodies"] == 2
     assert err.startswith("warning:") and "falls apart into 2" in err and err.count("\n") == 1
+
+
+def test_cli_fill_and_fill_mesh_align_alike_and_give_the_documented_count(capsys):
+    """One default for the scan path: `demcal particles fill` and fill_mesh both align, so the shipped
+    two-leaf STL fills to the 3333 spheres docs/particles.md quotes either way."""
+    import inspect
+
+    from demcal.particles import fill_mesh
+    from demcal.particles.cli import fill
+
+    assert inspect.signature(fill_mesh).parameters["align"].default is True
+    assert inspect.signature(fill).parameters["align"].default.default is True
+    stl = builtin_mesh_path("one_bud_two_leaves")
+    code, out, _ = demcal(capsys, "particles", "fill", stl)
+    assert code == 0
+    from_cli = json.loads(out)
+    api = fill_mesh(stl, 0.25e-3)
+    assert from_cli["n_spheres"] == api.n_spheres == 3333 and from_cli["n_bonds"] == api.n_bonds
+    code, out, _ = demcal(capsys, "particles", "fill", stl, "--no-align")
+    assert json.loads(out)["n_spheres"] == fill_mesh(stl, 0.25e-3, align=False).n_spheres == 3346

@@ -5,7 +5,8 @@ import pytest
 import trimesh
 
 from demcal.errors import DemcalError
-from demcal.particles import builtin_mesh_path, build_leaf_template, fill_mesh, find_bonds, lattice_origin
+from demcal.particles import builtin_mesh_path, build_leaf_template, fill_mesh, find_bonds, lattice_origin, load_mesh
+from demcal.particles.fill import principal_axes
 
 R = 0.25e-3
 HCP_CELL = 4.0 * np.sqrt(2.0) * R**3  # volume per sphere in close packing (packing fraction pi/sqrt(18))
@@ -44,7 +45,7 @@ def test_thin_sheet_gets_one_layer_on_mid_surface():
     tilted = slab.copy()
     rot = trimesh.transformations.rotation_matrix(np.radians(30), [1, 0, 0])
     tilted.apply_transform(rot)
-    t2 = fill_mesh(tilted, R, align=True)
+    t2 = fill_mesh(tilted, R)  # aligned by default
     assert abs(t2.n_spheres / t.n_spheres - 1) < 0.02
     assert np.ptp(t2.centres[:, 2]) < 1e-9
 
@@ -53,7 +54,7 @@ def test_shipped_stl_fill_equals_parametric_builder():
     for name in ("single_bud", "one_bud_one_leaf", "one_bud_two_leaves"):
         param = build_leaf_template(name, R, recentre=False)
         scanned = fill_mesh(builtin_mesh_path(name), R, mesh_unit="mm", lattice_origin=lattice_origin(R),
-                            recentre=False)
+                            align=False, recentre=False)  # in the builder's own frame
         assert scanned.n_spheres == param.n_spheres, name
         assert scanned.n_bonds == param.n_bonds, name
         a = param.centres[np.lexsort(param.centres.T[::-1])]
@@ -115,7 +116,7 @@ def test_curved_thin_shell_gets_spheres_on_its_mid_surface():
     box.apply_translation([0, 0, 0.0202 - 0.005 + 1e-4])
     shell = trimesh.boolean.intersection([tube, box], engine="manifold")
     assert shell.is_watertight
-    t = fill_mesh(shell, R, recentre=False)
+    t = fill_mesh(shell, R, align=False, recentre=False)  # in the tube's frame, to check the radius
     radial = np.hypot(t.centres[:, 1], t.centres[:, 2])
     assert np.all(np.abs(radial - 0.0201) < 5e-6)  # on the mid-surface, to the mesh's chord error
     assert t.n_bodies == 1  # neighbours along the slope still within the contact radius
@@ -133,3 +134,34 @@ def test_obj_and_ply_fill_like_stl(tmp_path, ext):
     a = fill_mesh(stl, R, lattice_origin=lattice_origin(R))
     b = fill_mesh(path, R, lattice_origin=lattice_origin(R))
     assert a.n_spheres == b.n_spheres and a.n_bonds == b.n_bonds
+
+
+def test_a_scan_in_any_pose_fills_like_the_flat_one():
+    """Why fill_mesh aligns by default: a scanner leaves the leaf in any pose, and the column fill
+    needs it flat in xy. Turned, the shipped two-leaf shoot fills to the flat count (within 1 %) and
+    stays one bonded body; filled unaligned it loses a third of its spheres and falls apart."""
+    mesh = load_mesh(builtin_mesh_path("one_bud_two_leaves"))
+    flat = fill_mesh(mesh, R)
+    assert flat.n_bodies == 1
+    for degrees, axis in ((50, [1, 1, 0]), (90, [1, 0, 0]), (130, [1, -2, 3])):
+        turned = mesh.copy()
+        turned.apply_transform(trimesh.transformations.rotation_matrix(np.radians(degrees), axis))
+        aligned = fill_mesh(turned, R)
+        assert abs(aligned.n_spheres / flat.n_spheres - 1) < 0.01 and aligned.n_bodies == 1
+        assert np.ptp(aligned.centres[:, 2]) < 1e-9  # one layer on the mid-surface
+        unaligned = fill_mesh(turned, R, align=False)
+        assert unaligned.n_spheres < 0.7 * flat.n_spheres and unaligned.n_bodies > 10
+
+
+def test_symmetric_bodies_are_not_turned_by_the_alignment():
+    """Equal principal moments (ball, cube, disc): the mesh's own axes are principal and are kept, so
+    an axis-aligned cube still fills to exactly (10 mm / 2r)^3 spheres."""
+    ball = trimesh.creation.icosphere(subdivisions=5, radius=5e-3)
+    disc = trimesh.creation.cylinder(radius=5e-3, height=0.3e-3, sections=128)
+    for mesh in (ball, disc, trimesh.creation.box(extents=[0.01] * 3)):
+        assert np.allclose(principal_axes(mesh.moment_inertia), np.eye(3), atol=1e-9)
+    assert fill_mesh(trimesh.creation.box(extents=[0.01] * 3), R, lattice="square").n_spheres == 8000
+    # a general body: the rotation found undoes the pose (up to the axes' signs)
+    pose = trimesh.transformations.rotation_matrix(0.7, [1, 2, 3])[:3, :3]
+    found = principal_axes(pose @ np.diag([1.0, 2.0, 3.0]) @ pose.T)
+    assert np.allclose(np.abs(found @ pose), np.eye(3), atol=1e-9) and np.linalg.det(found) > 0

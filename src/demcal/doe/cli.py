@@ -168,16 +168,109 @@ def design(
             steps = steps or "0.05,0.05,0.05"
         d = designs.steepest_ascent(fs, eff, steps=_floats(steps, "--steps"), start=_floats(start, "--start"),
                                     n_runs=5 if runs is None else runs)
-    tab = RichTable(title=f"{d.kind} design: {d.n_runs} runs" + (f", run order seed {seed}" if seed is not None else ""))
-    rows = d.to_rows()
-    for key in rows[0]:
-        tab.add_column(key, justify="right")
-    for r in rows:
-        tab.add_row(*[f"{v:.6g}" if isinstance(v, float) else str(v) for v in r.values()])
-    console.print(tab)
+    _print_design(d, title=f"{d.kind} design: {d.n_runs} runs" + (f", run order seed {seed}" if seed is not None else ""))
     if out is not None:
         d.to_csv(out, response_column=response)
         console.print(f"wrote {out}")
+
+
+# Design-Expert's factor letters (no I, which reads as the intercept)
+FACTOR_LETTERS = "ABCDEFGHJKLMNOPQRSTUVWXYZ"
+SHORT_LABEL = 6  # longer factor labels become letters in the printed design table
+
+
+def _short_labels(factors) -> list[str]:
+    """Column headers: the factors' labels (the paper's X1..X6) when all are short, else A, B, C, ..."""
+    labels = [f.label for f in factors]
+    if all(len(lab) <= SHORT_LABEL for lab in labels) or len(labels) > len(FACTOR_LETTERS):
+        return labels
+    return list(FACTOR_LETTERS[: len(labels)])
+
+
+def _coded_signs(levels) -> str:
+    """Coded levels as the design books write them: - low, 0 centre, + high; other levels as numbers."""
+    out = []
+    for c in levels:
+        nearest = round(float(c))
+        if abs(c - nearest) < 1e-9 and nearest in (-1, 0, 1):
+            out.append({-1: "-", 0: "0", 1: "+"}[nearest])
+        else:
+            out.append(f"{c:+.3g}")
+    return " ".join(out)
+
+
+def _design_layouts(d, title: str, short: list[str]) -> list[RichTable]:
+    """The design table from widest to narrowest. Widest: every actual, coded and dummy level in its
+    own column. Then the coded levels as one column of signs (the design books' + / -), without the
+    dummy columns (only the analysis needs them; the run sheet keeps them), and last the signs alone
+    (the legend gives each sign's actual level)."""
+    sequence = d.run_sequence()
+    span = f"{short[0]}..{short[-1]}" if len(short) > 1 else short[0]
+    dummy_span = f"{d.dummy_names[0]}..{d.dummy_names[-1]}" if len(d.dummy_names) > 1 else "".join(d.dummy_names)
+
+    def table(actual: bool, signs: bool, dummies: bool) -> RichTable:
+        tab = RichTable(title=title, box=box.SIMPLE_HEAD)
+        tab.add_column("std", justify="right")
+        tab.add_column("run", justify="right")
+        if actual:
+            for lab in short:
+                tab.add_column(lab, justify="right")
+        if signs:
+            tab.add_column(f"coded {span}", no_wrap=True)
+            if dummies and d.dummy_names:
+                tab.add_column(f"dummies {dummy_span}", no_wrap=True)
+        else:
+            for lab in short:
+                tab.add_column(f"{lab} coded", justify="right")
+            for name in d.dummy_names if dummies else ():
+                tab.add_column(name, justify="right")
+        for i in sequence:
+            cells = [str(i + 1), str(int(d.run_order[i]))]
+            if actual:
+                cells += [f"{v:.6g}" for v in d.actual[i]]
+            if signs:
+                cells.append(_coded_signs(d.coded[i]))
+                if dummies and d.dummy_names:
+                    cells.append(_coded_signs(d.dummy_coded[i]))
+            else:
+                cells += [f"{v:.6g}" for v in d.coded[i]]
+                cells += [f"{v:.6g}" for v in d.dummy_coded[i]] if dummies and d.dummy_names else []
+            tab.add_row(*cells)
+        return tab
+
+    return [table(actual=True, signs=False, dummies=True), table(actual=True, signs=True, dummies=True),
+            table(actual=True, signs=True, dummies=False), table(actual=False, signs=True, dummies=True),
+            table(actual=False, signs=True, dummies=False)]
+
+
+def _print_design(d, title: str) -> None:
+    """The run sheet in the widest layout that fits the terminal (no header cut to '...'), then a
+    legend naming each factor with its low (-), high (+) and centre (0) levels."""
+    short = _short_labels(d.factors)
+    layouts = _design_layouts(d, title, short)
+    chosen = next((t for t in layouts if _natural_width(t) <= console.width), layouts[-1])
+    console.print(chosen)
+    width = max(map(len, short))
+    centre = bool((d.coded == 0).any())
+    for lab, f in zip(short, d.factors):
+        names = [n for n in dict.fromkeys((f.name, f.label)) if n != lab]
+        named = f"  {' '.join(names if len(names) < 2 else [names[0], f'({names[1]})'])}" if names else ""
+        levels = f"- = {f.low:.6g}, + = {f.high:.6g}" + (f", 0 = {f.centre:.6g}" if centre else "")
+        console.print(f"  {lab:<{width}}{named}: {levels}", highlight=False)
+    shown = [c.header for c in chosen.columns]
+    if d.dummy_names and any(h.startswith(("dummies", d.dummy_names[0])) for h in shown):
+        console.print(f"  {', '.join(d.dummy_names)}: the unused Plackett-Burman columns (the screening's "
+                      "error term)", highlight=False)
+    console.print("  --out FILE writes the run sheet with every actual, coded and dummy level", highlight=False)
+
+
+def _natural_width(table: RichTable) -> int:
+    """Width the table takes when nothing is squeezed (rendered on a very wide, invisible console)."""
+    import io
+
+    wide = Console(width=10_000, file=io.StringIO(), color_system=None)
+    wide.print(table)
+    return max(len(line.rstrip()) for line in wide.file.getvalue().splitlines())
 
 
 def _load(file: Path, factors: str, response: str, levels: Levels, bounds: Optional[str]):

@@ -260,7 +260,7 @@ def fill_mesh(
     mesh_unit: str = "mm",
     lattice: str = "hexagonal",
     lattice_origin: np.ndarray | None = None,
-    align: bool = False,
+    align: bool = True,
     density: float = TEA_DENSITY,
     contact_radius: float | None = None,
     contact_radius_factor: float | None = None,
@@ -269,8 +269,12 @@ def fill_mesh(
     """A bonded Template filling a closed surface mesh (a scan) with equal spheres.
 
     mesh: a trimesh in metres, or a path to STL/OBJ/PLY in ``mesh_unit`` (default mm).
-    align: first rotate the mesh to its principal axes (longest along x, thinnest along z),
-        so that a leaf scanned in any pose is filled across its thickness.
+    align: first centre the mesh and rotate it to its principal axes (longest along x, thinnest
+        along z), so that a leaf scanned in any pose is filled across its thickness (default; the
+        ``demcal particles fill`` default too). ``align=False`` fills the mesh in its own frame:
+        for a mesh already lying flat in xy whose lattice must line up with ``lattice_origin``
+        (the shipped STLs against the parametric builder). ``lattice_origin`` is a point of the
+        frame the lattice is laid out in, i.e. of the aligned mesh when ``align`` is on.
     contact_radius (m) or contact_radius_factor (x physical radius; default 1.2, the paper's
         0.3 mm / 0.25 mm): spheres whose contact spheres overlap are bonded.
     recentre: shift the body frame origin to the centre of mass.
@@ -302,16 +306,52 @@ def fill_mesh(
                     contact_radius=rc, description=f"filled from a mesh, {lattice} lattice")
 
 
-def align_to_principal_axes(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
-    """Copy rotated so its principal axes of inertia are x (longest), y, z (thinnest), centred."""
-    m = mesh.copy()
-    m.apply_translation(-m.center_mass)
-    _, vecs = np.linalg.eigh(m.moment_inertia)
-    # smallest moment of inertia <-> longest axis; eigh sorts ascending -> columns x, y, z
-    R = vecs.T
+# principal moments closer than this (relative to the largest) count as equal: the body is symmetric
+# there (a ball, a cube, a round disc) and any axes in that plane are principal
+EQUAL_MOMENTS_RTOL = 1e-4
+
+
+def principal_axes(inertia: np.ndarray, rtol: float = EQUAL_MOMENTS_RTOL) -> np.ndarray:
+    """Rotation R (rows = new x, y, z in the old frame) onto the principal axes of inertia, smallest
+    moment first (x = longest extent, z = thinnest), right-handed.
+
+    The eigenvectors are made unique: where moments are equal (a symmetric body) the axes of that
+    eigenspace closest to the mesh's own axes are kept, so a ball or cube is not turned by rounding
+    noise; each axis points the way its largest component is positive.
+    """
+    values, vectors = np.linalg.eigh(inertia)  # ascending moments, eigenvectors as columns
+    scale = max(float(np.max(np.abs(values))), np.finfo(float).tiny)
+    axes = []
+    start = 0
+    while start < 3:
+        stop = start + 1
+        while stop < 3 and values[stop] - values[start] <= rtol * scale:
+            stop += 1
+        group = vectors[:, start:stop]
+        if stop - start > 1:
+            # the orthonormal basis of this eigenspace nearest to the old axes it best contains
+            # (polar factor of the projected axes)
+            projected = group @ group.T
+            keep = np.sort(np.argsort(-np.linalg.norm(projected, axis=0))[: stop - start])
+            u, _, vt = np.linalg.svd(projected[:, keep], full_matrices=False)
+            group = u @ vt
+        axes.extend(group.T)
+        start = stop
+    R = np.array(axes)
+    for row in R:
+        if row[np.argmax(np.abs(row))] < 0:
+            row *= -1
     if np.linalg.det(R) < 0:
         R[2] *= -1
+    return R
+
+
+def align_to_principal_axes(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
+    """Copy centred on its centre of mass and rotated so its principal axes of inertia are x (longest),
+    y, z (thinnest): a scan lying in any pose comes out flat in xy, as the column fill expects."""
+    m = mesh.copy()
+    m.apply_translation(-m.center_mass)
     T = np.eye(4)
-    T[:3, :3] = R
+    T[:3, :3] = principal_axes(m.moment_inertia)
     m.apply_transform(T)
     return m
