@@ -156,27 +156,43 @@ class ConsoleStep:
         return any(line.lstrip().startswith("error:") for line in self.expected)
 
 
+_HEREDOC = re.compile(r"<<-?\s*(['\"]?)(?P<word>\w+)\1")
+
+
 def console_steps(code: str) -> list[ConsoleStep]:
-    """``$ command`` lines (a trailing backslash continues them) and the output shown under each."""
+    """``$ command`` lines (a trailing backslash continues them, a here-document ``<<'EOF'`` takes
+    the lines up to its ``EOF``) and the output shown under each."""
     steps: list[ConsoleStep] = []
     command: list[str] | None = None
     expected: list[str] = []
     continuing = False
+    heredoc: str | None = None
     for line in code.splitlines():
+        if heredoc is not None and command is not None:
+            command.append(line)
+            if line.strip() == heredoc:
+                heredoc = None
+            continue
         if continuing and command is not None:
             command.append(line)
             continuing = line.rstrip().endswith("\\")
+            here = _HEREDOC.search(line)
+            heredoc = here.group("word") if here and not continuing else None
             continue
         if line.startswith("$ ") or line.rstrip() == "$":
             if command is not None:
                 steps.append(ConsoleStep("\n".join(command), tuple(expected)))
             command, expected = [line[2:]], []
             continuing = line.rstrip().endswith("\\")
+            here = _HEREDOC.search(line)
+            heredoc = here.group("word") if here and not continuing else None
         elif command is None:
             if line.strip():
                 raise PageError(f"a console block must start with a '$ command' line, not {line.strip()!r}")
         else:
             expected.append(line)
+    if heredoc is not None:
+        raise PageError(f"a here-document in a console block is never closed by its {heredoc!r} line")
     if command is not None:
         steps.append(ConsoleStep("\n".join(command), tuple(expected)))
     if not steps:

@@ -128,6 +128,11 @@ def test_console_expected_output_is_checked(tmp_path):
     wrong = dx.Block("p.md", 1, "console", "$ echo 0.2537\n0.2538\n")
     out = dx.run_block(wrong, tmp_path, 30)
     assert not out.ok and "0.2538" in out.message
+    heredoc = dx.Block("p.md", 1, "console", "$ cat <<'EOF' | tr a-z A-Z\nabc\n$ not a prompt\nEOF\nABC\n"
+                       "$ echo '$ NOT A PROMPT'\n")
+    steps = dx.console_steps(heredoc.code)
+    assert [s.expected for s in steps] == [("ABC",), ()] and "$ not a prompt" in steps[0].command
+    assert dx.run_block(heredoc, tmp_path, 30).ok
     failing = dx.Block("p.md", 1, "console", "$ echo 'error: x' >&2; exit 2\nerror: x\n")
     assert dx.run_block(failing, tmp_path, 30).ok
     must_fail = dx.Block("p.md", 1, "console", "$ echo 'error: x'\nerror: x\n")
