@@ -25,7 +25,8 @@ import doc_examples as dx  # noqa: E402
 # work lands. To finish a page: delete its line here, run `.venv/bin/python -m pytest tests/docs`,
 # fix or mark (slow / skip: REASON) each block that fails.
 PENDING_PAGES = {
-    "README.md": "the first-hour README (issue 13 item 2) is written after the study branch lands",
+    "README.md": "the first-hour README (issue 13 item 2) and its planted-response demo study are written "
+                 "after the study branch's new config ([strategy] table) lands",
     "docs/study.md": "study config and strategies being rewritten (branch study: the [strategy] table)",
     "docs/report.md": "report diagnostics and captions being rewritten (branch study)",
     "docs/engine.md": "engine page being rewritten (branch engine)",
@@ -76,9 +77,10 @@ _COMMAND_LIKE = re.compile(r"^\s*(\$ |demcal\b|\.venv/bin/|python3? |pip |bash )
 
 
 def test_command_blocks_say_their_language():
-    """A plain or text block holding commands would escape the docs test: label it bash/console."""
+    """An unlabelled block holding commands would escape the docs test: label it ```bash or ```console
+    (or ```text for a usage synopsis such as `demcal measure repose PILE [--json]`, which is not run)."""
     unlabelled = [f"{b.where}: {b.first_line}" for b in BLOCKS
-                  if b.page not in PENDING_PAGES and not b.kind and b.language in ("", "text", "shell-session")
+                  if b.page not in PENDING_PAGES and not b.kind and b.language in ("", "shell-session")
                   and any(_COMMAND_LIKE.match(line) for line in b.code.splitlines())]
     assert not unlabelled, ("blocks that look like commands but are not ```bash / ```console (the docs test "
                             "does not run them): " + "; ".join(unlabelled))
