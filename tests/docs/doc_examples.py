@@ -47,6 +47,7 @@ PENDING_COMMAND = f"{PENDING_ENV}=1 .venv/bin/python -m pytest tests/docs"
 _FENCE = re.compile(r"^(?P<indent>[ \t]*)(?P<fence>`{3,}|~{3,})(?P<info>[^`]*)$")
 _MARK = re.compile(r"^\s*<!--\s*example:\s*(?P<kind>[\w-]+)\s*(?::\s*(?P<reason>.*?))?\s*-->\s*$")
 _ANY_MARK = re.compile(r"<!--\s*example\b")
+_MAKES_VENV = re.compile(r"-m\s+venv\b[^\n]*\s(\./)?\.venv\b")
 
 
 @dataclass(frozen=True)
@@ -64,6 +65,12 @@ class Block:
     def kind(self) -> str | None:
         """bash, console or python when the docs test runs this block, else None."""
         return RUN_LANGUAGES.get(self.language)
+
+    @property
+    def creates_venv(self) -> bool:
+        """The block makes its own `.venv` (as the README's install line does): it then runs in a copy
+        without the link to the test environment, so it builds a venv of its own there."""
+        return bool(_MAKES_VENV.search(self.code))
 
     @property
     def where(self) -> str:
@@ -228,9 +235,11 @@ def venv_bin() -> Path:
     return Path(sys.executable).parent
 
 
-def copy_repository(dest: Path, root: Path = ROOT) -> Path:
+def copy_repository(dest: Path, root: Path = ROOT, link_venv: bool = True) -> Path:
     """The working tree's tracked and not-ignored files (as they are now, edits included) under dest;
-    dest/.venv links to the test environment so `.venv/bin/demcal` works as the docs write it."""
+    dest/.venv links to the test environment so `.venv/bin/demcal` works as the docs write it (not
+    for a block that makes its own .venv: `python3 -m venv .venv` through the link would rebuild
+    the environment running the tests)."""
     try:
         listed = subprocess.run(["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"],
                                 cwd=root, capture_output=True, check=True, timeout=60).stdout
@@ -250,8 +259,8 @@ def copy_repository(dest: Path, root: Path = ROOT) -> Path:
             target = dest / rel
             target.parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(src, target)
-    env_root = venv_bin().parent
-    (dest / ".venv").symlink_to(env_root, target_is_directory=True)
+    if link_venv:
+        (dest / ".venv").symlink_to(venv_bin().parent, target_is_directory=True)
     return dest
 
 
@@ -262,6 +271,10 @@ def example_env(workdir: Path) -> dict:
     env.update({"MPLBACKEND": "Agg", "COLUMNS": "80", "LINES": "50", "NO_COLOR": "1", "TERM": "dumb",
                 "PYTHONDONTWRITEBYTECODE": "1", "HOME": env.get("HOME", str(workdir))})
     env.pop("PYTHONPATH", None)
+    # an example that runs the test suite itself (the README's test line) must not run the slow or
+    # pending docs examples again from inside
+    env.pop(SLOW_ENV, None)
+    env.pop(PENDING_ENV, None)
     return env
 
 

@@ -57,7 +57,7 @@ def test_doc_example_runs_as_written(block: dx.Block, tmp_path):
         pytest.skip(f"not meant to run: {block.reason}")
     if block.mark == "slow" and not _env_on(dx.SLOW_ENV):
         pytest.skip(f"slow example ({block.reason or 'minutes'}): {dx.SLOW_COMMAND}")
-    workdir = dx.copy_repository(tmp_path / "repo")
+    workdir = dx.copy_repository(tmp_path / "repo", link_venv=not block.creates_venv)
     timeout = dx.SLOW_TIMEOUT_S if block.mark == "slow" else dx.FAST_TIMEOUT_S
     outcome = dx.run_block(block, workdir, timeout)
     if not block.mark:
@@ -121,6 +121,17 @@ def test_marks_and_fences_are_read(tmp_path):
         page.write_text(bad)
         with pytest.raises(dx.PageError, match=needle):
             dx.parse_page(page, tmp_path)
+
+
+def test_a_block_that_makes_its_venv_gets_no_link_to_the_test_environment(tmp_path):
+    install = dx.Block("README.md", 1, "bash", "python3 -m venv .venv && .venv/bin/pip install -q -e .\n")
+    assert install.creates_venv and not dx.Block("p.md", 1, "bash", ".venv/bin/demcal --help\n").creates_venv
+    copy = dx.copy_repository(tmp_path / "a", link_venv=not install.creates_venv)
+    assert (copy / "pyproject.toml").is_file() and not (copy / ".venv").exists()
+    linked = dx.copy_repository(tmp_path / "b")
+    assert (linked / ".venv" / "bin" / "demcal").exists()
+    env = dx.example_env(copy)
+    assert dx.SLOW_ENV not in env and dx.PENDING_ENV not in env
 
 
 def test_console_expected_output_is_checked(tmp_path):
