@@ -134,6 +134,57 @@ def test_checkpoint_restart_continues_the_same_trajectory(tmp_path):
     assert restarted.energies()["dissipated_tangential"] == sim.energies()["dissipated_tangential"]
 
 
+def _bonded_pairs_sim(**kw):
+    """A box of 64 spheres moving at random, bonded in pairs (32 two-sphere bodies)."""
+    b = ModelBuilder()
+    b.add_material(TEA)
+    b.add_material(PVC)
+    b.set_interaction("tea", "tea", Interaction(0.3, 0.6, 0.1))
+    b.set_interaction("tea", "pvc", Interaction(0.3, 0.6, 0.1))
+    r, n = 1e-3, 4
+    g = np.stack(np.meshgrid(*[np.arange(n)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    rng = np.random.default_rng(3)
+    pos = (g + 0.5) * 2.1 * r
+    pos[:, :2] += rng.uniform(-0.05, 0.05, (len(g), 2)) * r
+    b.add_spheres(pos, r, "tea", velocities=rng.normal(0.0, 0.3, g.shape), body_ids=np.arange(len(g)) // 2)
+    # consecutive indices are neighbours along z: bond (0, 1), (2, 3), ...
+    b.add_bonds(np.arange(len(g)).reshape(-1, 2), BondParameters(5e9, 3e9, 1.6e9, 1.2e9))
+    side = n * 2.1 * r
+    b.add_wall("box", box_mesh("box", (0, 0, 0), (side, side, 2 * side), "pvc"), material="pvc")
+    # the bond springs (k = Sn A ~ 1.6e4 N/m on 3.6 mg) need a step well below the Rayleigh step
+    return Simulation(b.finalize(), dt=2e-6, **kw)
+
+
+def test_bonded_restart_keeps_the_bond_damping_and_continues_bit_for_bit(tmp_path):
+    sim = _bonded_pairs_sim(bond_damping_ratio=0.4, bond_local_damping=0.6)
+    sim.step(1000)
+    path = tmp_path / "bonded.npz"
+    sim.save_checkpoint(path)
+    sim.step(1500)
+    restarted = Simulation.load_checkpoint(path)
+    assert (restarted.bond_damping_ratio, restarted.bond_local_damping) == (0.4, 0.6)
+    restarted.step(1500)
+    np.testing.assert_array_equal(restarted.positions(), sim.positions())
+    np.testing.assert_array_equal(restarted.velocities(), sim.velocities())
+    np.testing.assert_array_equal(restarted.angular_velocities(), sim.angular_velocities())
+    np.testing.assert_array_equal(restarted.state.bond_shear_force.numpy(), sim.state.bond_shear_force.numpy())
+    # the settings matter for this trajectory: without them the restart would not continue it
+    undamped = Simulation.load_checkpoint(path)
+    undamped.bond_damping_ratio = 0.0
+    undamped.bond_local_damping = 0.0
+    undamped.step(1500)
+    assert np.abs(undamped.positions() - sim.positions()).max() > 1e-9
+
+
+def test_bond_settings_are_checked():
+    with pytest.raises(DemcalError, match="bond_damping_ratio"):
+        _bonded_pairs_sim(bond_damping_ratio=1.5)
+    sim = _bonded_pairs_sim()
+    with pytest.raises(DemcalError, match="bond_local_damping"):
+        sim.bond_local_damping = 1.0
+    assert (sim.bond_damping_ratio, sim.bond_local_damping) == (0.0, 0.0)
+
+
 def test_checkpoint_errors_name_the_file(tmp_path):
     with pytest.raises(DemcalError, match="does not exist"):
         Simulation.load_checkpoint(tmp_path / "missing.npz")

@@ -41,8 +41,6 @@ from __future__ import annotations
 
 import warp as wp
 
-from demcal.errors import DemcalError
-
 PI = 3.141592653589793
 
 
@@ -267,7 +265,7 @@ def local_damping(
 
 def local_damping_coefficient(sim) -> float:
     """The local (Cundall) damping coefficient of bonded spheres in use (0 = off, the default)."""
-    return float(sim.state.extra.get("bond_local_damping", 0.0))
+    return sim.bond_local_damping
 
 
 def set_local_damping(sim, alpha: float) -> None:
@@ -276,30 +274,20 @@ def set_local_damping(sim, alpha: float) -> None:
     Non-viscous: it removes a fraction of the unbalanced force's work in every mode alike, so a
     slowly swinging leaf comes to rest in a few swings. It is not physical dissipation (the
     seed paper's EDEM model has none): use it for quasi-static set-ups, never for impacts.
+    The same as ``sim.bond_local_damping = alpha``.
     """
-    a = float(alpha)
-    if not (0.0 <= a < 1.0):
-        raise DemcalError(f"must lie in [0, 1), got {alpha}; 0 switches local damping off, 0.7 is usual",
-                          field="bond_local_damping")
-    sim.state.extra["bond_local_damping"] = a
-    if hasattr(sim, "_graph"):
-        sim._graph = None
+    sim.bond_local_damping = alpha
 
 
 def bond_damping_ratio(sim) -> float:
     """The bond damping ratio in use (0 = off, the default)."""
-    return float(sim.state.extra.get("bond_damping_ratio", 0.0))
+    return sim.bond_damping_ratio
 
 
 def set_bond_damping(sim, damping_ratio: float) -> None:
-    """Turn viscous bond damping on (fraction of critical per bond spring) or off (0)."""
-    r = float(damping_ratio)
-    if not (0.0 <= r <= 1.0):
-        raise DemcalError(f"must lie in [0, 1], got {damping_ratio}; 0 switches bond damping off",
-                          field="bond_damping_ratio")
-    sim.state.extra["bond_damping_ratio"] = r
-    if hasattr(sim, "_graph"):
-        sim._graph = None  # a captured CUDA graph holds the old value
+    """Turn viscous bond damping on (fraction of critical per bond spring) or off (0);
+    the same as ``sim.bond_damping_ratio = damping_ratio``."""
+    sim.bond_damping_ratio = damping_ratio
 
 
 def accumulate_bond_forces(sim) -> None:

@@ -62,7 +62,8 @@ def write_vtu(sim, directory, index: int) -> list[str]:
 
 # ------------------------------------------------------------------------------------ checkpoints
 _SETTINGS = ("rolling_model", "rolling_damping_ratio", "rolling_reversal_cap", "same_body_contacts", "track_energy",
-             "max_rayleigh_fraction", "skin", "check_every", "speed_limit", "seed")
+             "max_rayleigh_fraction", "skin", "check_every", "speed_limit", "seed", "bond_damping_ratio",
+             "bond_local_damping")
 
 
 def save_checkpoint(sim, path) -> None:
@@ -135,7 +136,9 @@ def load_checkpoint(path, device: str | None = None):
                      rolling_reversal_cap=s.get("rolling_reversal_cap", True), same_body_contacts=s["same_body_contacts"],
                      track_energy=s["track_energy"], max_rayleigh_fraction=s["max_rayleigh_fraction"],
                      skin=s["skin"], check_every=s["check_every"], speed_limit=s["speed_limit"],
-                     max_neighbours=meta["max_nbr"], max_wall_candidates=meta["max_wall"], _restoring=True)
+                     max_neighbours=meta["max_nbr"], max_wall_candidates=meta["max_wall"],
+                     bond_damping_ratio=s.get("bond_damping_ratio", 0.0),
+                     bond_local_damping=s.get("bond_local_damping", 0.0), _restoring=True)
     st = sim.state
     for k in st.array_names():
         getattr(st, k).assign(data[f"state_{k}"])

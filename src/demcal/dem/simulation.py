@@ -99,6 +99,9 @@ class Simulation:
         track_energy: accumulate elastic energy and dissipation per sphere (costs a little).
         max_rayleigh_fraction: an explicit dt above this fraction of the Rayleigh step is refused.
         skin: Verlet skin in m (default 0.25 of the largest radius).
+        bond_damping_ratio: viscous damping of each parallel-bond spring, fraction of critical (0 = off,
+            the default; see ``demcal.dem.bonds``).
+        bond_local_damping: Cundall local damping coefficient of bonded spheres in [0, 1) (0 = off).
     """
 
     def __init__(self, model: Model, dt: float | None = None, rayleigh_fraction: float = 0.2, seed: int = 0, *,
@@ -107,7 +110,8 @@ class Simulation:
                  track_energy: bool = False, max_rayleigh_fraction: float = 0.5, skin: float | None = None,
                  reference_radius: float | None = None, check_every: int = 200, speed_limit: float | None = None,
                  use_cuda_graph: bool = True, graph_steps: int = 20, max_neighbours: int = 16,
-                 max_wall_candidates: int = 8, _restoring: bool = False):
+                 max_wall_candidates: int = 8, bond_damping_ratio: float = 0.0, bond_local_damping: float = 0.0,
+                 _restoring: bool = False):
         if rolling_model not in _ROLLING:
             raise DemcalError(f"unknown rolling model {rolling_model!r}; use 'A', 'cdt', 'C' or 'none'",
                               field="rolling_model")
@@ -126,6 +130,10 @@ class Simulation:
         self.track_energy = bool(track_energy)
         self.max_rayleigh_fraction = float(max_rayleigh_fraction)
         self.check_every = max(1, int(check_every))
+        self._bond_damping_ratio = 0.0
+        self._bond_local_damping = 0.0
+        self.bond_damping_ratio = bond_damping_ratio
+        self.bond_local_damping = bond_local_damping
         self.time = 0.0
         self.step_count = 0
         self.wall_time_s = 0.0
@@ -180,6 +188,35 @@ class Simulation:
         self.speed_limit = float(speed_limit) if speed_limit else 10.0 * (v0 + drop) + 10.0
         if not _restoring:
             self._rebuild()
+
+    # ------------------------------------------------------------------ bond settings
+    @property
+    def bond_damping_ratio(self) -> float:
+        """Viscous damping of each parallel-bond spring, fraction of critical (0 = off)."""
+        return self._bond_damping_ratio
+
+    @bond_damping_ratio.setter
+    def bond_damping_ratio(self, value: float) -> None:
+        r = float(value)
+        if not (0.0 <= r <= 1.0):
+            raise DemcalError(f"must lie in [0, 1], got {value}; 0 switches bond damping off",
+                              field="bond_damping_ratio")
+        self._bond_damping_ratio = r
+        self._graph = None  # a captured CUDA graph holds the old value
+
+    @property
+    def bond_local_damping(self) -> float:
+        """Cundall local damping coefficient of bonded spheres (0 = off)."""
+        return self._bond_local_damping
+
+    @bond_local_damping.setter
+    def bond_local_damping(self, value: float) -> None:
+        a = float(value)
+        if not (0.0 <= a < 1.0):
+            raise DemcalError(f"must lie in [0, 1), got {value}; 0 switches local damping off, 0.7 is usual",
+                              field="bond_local_damping")
+        self._bond_local_damping = a
+        self._graph = None
 
     # ------------------------------------------------------------------ time step checks
     def _rayleigh_step(self, radii) -> float | None:
