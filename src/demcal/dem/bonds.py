@@ -22,15 +22,17 @@ The bond breaks (for good) when
 
 with Fn the normal force taken positive in compression (Potyondy-Cundall), i.e. -Fn/A is
 the tensile stress. The kernel writes the stored forces/moments (the force ON sphere i) and
-adds the force/torque to i and the reaction to j.
+either adds the force/torque to i and the reaction to j (scatter, the CPU default) or writes the
+bond's force on i and its torques on i and j, which the integrator sums per sphere over the
+sphere's bond list (gather: no float atomics, bitwise repeatable on a GPU).
 
-Optional bond damping (off by default: ``set_bond_damping(sim, ratio)``): viscous terms
+Optional bond damping (off by default: ``Simulation(bond_damping_ratio=ratio)``): viscous terms
 -c vn, -c vt, -c wn, -c wt with c = 2 ratio sqrt(m_eff k) for each of the four bond springs
 (k = Sn A, St A, St J, Sn I; m_eff the pair's reduced mass or moment of inertia). They are
 added each step but not stored, so they neither change the static state nor the breakage
 stress. The seed paper's EDEM model has none; use it only to settle quasi-static set-ups.
 
-Optional local damping of bonded spheres (off by default: ``set_local_damping(sim, alpha)``):
+Optional local damping of bonded spheres (off by default: ``Simulation(bond_local_damping=alpha)``):
 Cundall's non-viscous F_d = -alpha |F_unbalanced| sign(v) per component (Potyondy & Cundall
 2004 used it for quasi-static loading). Viscous bond damping hardly damps a leaf's slow
 swinging mode (its modal ratio is the bond ratio x omega_mode / omega_bond, ~1e-3); local
@@ -39,47 +41,210 @@ damping damps every mode alike, so a hanging leaf comes to rest in a few swings.
 
 from __future__ import annotations
 
+import functools
+
+import numpy as np
 import warp as wp
 
-PI = 3.141592653589793
+from demcal.dem.contact import cundall_local_damping, synced64
+
+PI = wp.constant(3.141592653589793)
 
 
 @wp.func
-def _rotate_in_plane(u: wp.vec3, n: wp.vec3, c: float, s: float):
-    # rotation of a vector u perpendicular to n about n by angle phi (c = cos phi, s = sin phi)
-    return u * c + wp.cross(n, u) * s
-
-
-@wp.func
-def _carry_tangential(u: wp.vec3, n: wp.vec3, c: float, s: float):
-    # project onto the new tangent plane keeping the magnitude (tilt), then twist about n
-    mag = wp.length(u)
+def _carry_tangential(u: wp.vec3, n: wp.vec3, c: wp.float32, s: wp.float32):
+    # project onto the new tangent plane keeping the magnitude (tilt), then twist about n by phi
+    # (c = cos phi, s = sin phi)
     p = u - n * wp.dot(u, n)
-    pl = wp.length(p)
-    if pl > 0.0:
-        p = p * (mag / pl)
-    return _rotate_in_plane(p, n, c, s)
+    pl2 = wp.length_sq(p)
+    if pl2 > wp.float32(0.0):
+        p = p * wp.sqrt(wp.length_sq(u) / pl2)
+    return p * c + wp.cross(n, p) * s
 
 
 @wp.func
-def _carry_normal(u: wp.vec3, n: wp.vec3):
-    # keep the signed magnitude along the (new) bond normal
+def _carry_normal(u: wp.vec3, n: wp.vec3) -> wp.float32:
+    # the signed magnitude along the (new) bond normal
     m = wp.length(u)
-    if wp.dot(u, n) < 0.0:
+    if wp.dot(u, n) < wp.float32(0.0):
         m = -m
-    return n * m
+    return m
 
 
 @wp.func
-def synced64(a32: wp.vec3, a64: wp.vec3d):
-    """The float64 copy, unless the float32 value was written from outside (it no longer rounds to it)."""
-    r = wp.vec3(a64)
-    if r[0] == a32[0] and r[1] == a32[1] and r[2] == a32[2]:
-        return a64
-    return wp.vec3d(a32)
+def cos_sin(phi: wp.float32):
+    # (cos phi, sin phi); Taylor series below 0.01 rad (the usual turn per step: exact to float32)
+    p2 = phi * phi
+    if p2 < wp.float32(1.0e-4):
+        return (wp.float32(1.0) - p2 * (wp.float32(0.5) - p2 * wp.float32(1.0 / 24.0)),
+                phi * (wp.float32(1.0) - p2 * (wp.float32(1.0 / 6.0) - p2 * wp.float32(1.0 / 120.0))))
+    return wp.cos(phi), wp.sin(phi)
 
 
-@wp.kernel
+@wp.func
+def exceeds(scale: wp.float32, u: wp.vec3, limit: wp.float32) -> bool:
+    # scale |u| > limit, without the square root (scale > 0)
+    if limit < wp.float32(0.0):
+        return True
+    return scale * scale * wp.length_sq(u) > limit * limit
+
+
+@functools.lru_cache(maxsize=None)
+def bond_kernel(kinematics64: bool, damping: bool, gather: bool):
+    """The parallel-bond kernel specialised for one configuration (compiled once per configuration):
+    kinematics64: relative motion from the float64 state (bonded models carry it), else from the
+    float32 arrays widened; damping: viscous bond damping on; gather: write the bond's force and
+    torques (``bond_force``, ``bond_torque_i``, ``bond_torque_j``) for the integrator to sum, else add
+    them into ``force``/``torque``."""
+    K64 = bool(kinematics64)
+    DAMP = bool(damping)
+    GATHER = bool(gather)
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def parallel_bond_forces(
+        bond_pairs: wp.array(dtype=wp.vec2i), bond_active: wp.array(dtype=wp.int32),
+        bond_normal_force: wp.array(dtype=wp.vec3), bond_shear_force: wp.array(dtype=wp.vec3),
+        bond_twist_moment: wp.array(dtype=wp.vec3), bond_bend_moment: wp.array(dtype=wp.vec3),
+        bond_normal_stiffness: wp.array(dtype=wp.float32), bond_shear_stiffness: wp.array(dtype=wp.float32),
+        bond_critical_normal_stress: wp.array(dtype=wp.float32),
+        bond_critical_shear_stress: wp.array(dtype=wp.float32), bond_radius: wp.array(dtype=wp.float32),
+        position: wp.array(dtype=wp.vec3), velocity: wp.array(dtype=wp.vec3),
+        angular_velocity: wp.array(dtype=wp.vec3), radius: wp.array(dtype=wp.float32),
+        active: wp.array(dtype=wp.int32), inv_mass: wp.array(dtype=wp.float32),
+        inv_inertia: wp.array(dtype=wp.float32), position64: wp.array(dtype=wp.vec3d),
+        velocity64: wp.array(dtype=wp.vec3d), angular_velocity64: wp.array(dtype=wp.vec3d),
+        dt: wp.float32, damping_ratio: wp.float32,
+        force: wp.array(dtype=wp.vec3), torque: wp.array(dtype=wp.vec3),
+        bond_force: wp.array(dtype=wp.vec3), bond_torque_i: wp.array(dtype=wp.vec3),
+        bond_torque_j: wp.array(dtype=wp.vec3),
+    ):
+        b = wp.tid()
+        if wp.static(GATHER):
+            # a broken or unused bond adds nothing
+            bond_force[b] = wp.vec3(0.0)
+            bond_torque_i[b] = wp.vec3(0.0)
+            bond_torque_j[b] = wp.vec3(0.0)
+        if bond_active[b] == 0:
+            return
+        pair = bond_pairs[b]
+        i = pair[0]
+        j = pair[1]
+        if active[i] == 0 or active[j] == 0:
+            # a sphere left the domain: its bonds go with it
+            bond_active[b] = 0
+            return
+        # the bond's kinematics in float64 (the float64 state when the model carries it, synced with
+        # the float32 arrays by the contact kernel just before)
+        xi = wp.vec3d()
+        xj = wp.vec3d()
+        ui = wp.vec3d()
+        uj = wp.vec3d()
+        wi64 = wp.vec3d()
+        wj64 = wp.vec3d()
+        if wp.static(K64):
+            xi = position64[i]
+            xj = position64[j]
+            ui = velocity64[i]
+            uj = velocity64[j]
+            wi64 = angular_velocity64[i]
+            wj64 = angular_velocity64[j]
+        else:
+            xi = wp.vec3d(position[i])
+            xj = wp.vec3d(position[j])
+            ui = wp.vec3d(velocity[i])
+            uj = wp.vec3d(velocity[j])
+            wi64 = wp.vec3d(angular_velocity[i])
+            wj64 = wp.vec3d(angular_velocity[j])
+        # geometry in float32 (n, the contact points), the relative velocity in float64: with
+        # c_j = c_i - d exactly, a rigid motion (u_i - u_j = w x (x_i - x_j)) gives v_rel = 0 to float64
+        d64 = xj - xi
+        d = wp.vec3(d64)
+        dist = wp.length(d)
+        if dist <= wp.float32(0.0):
+            return
+        n = d * (wp.float32(1.0) / dist)
+        ri = radius[i]
+        rj = radius[j]
+        # contact point on the line of centres, midway through the gap/overlap
+        ci = n * (ri + wp.float32(0.5) * (dist - ri - rj))
+        ci64 = wp.vec3d(ci)
+        cj64 = ci64 - d64
+        cj = wp.vec3(cj64)
+        v_rel = wp.vec3((ui + wp.cross(wi64, ci64)) - (uj + wp.cross(wj64, cj64)))
+        w_rel = wp.vec3(wi64 - wj64)
+        vn_s = wp.dot(v_rel, n)
+        vt = v_rel - n * vn_s
+        wn_s = wp.dot(w_rel, n)
+        wt = w_rel - n * wn_s
+
+        rb = bond_radius[b]
+        # Bonding V2 cross-section: A = pi R^2, J = pi R^4 / 2, I = J / 2
+        area = PI * rb * rb
+        polar = wp.float32(0.5) * area * rb * rb
+        inertia = wp.float32(0.5) * polar
+        sn = bond_normal_stiffness[b]
+        st = bond_shear_stiffness[b]
+
+        # carry the stored force/moments with the bond (objectivity), mean spin about n
+        phi = wp.dot(wp.float32(0.5) * (wp.vec3(wi64) + wp.vec3(wj64)), n) * dt
+        c, s = cos_sin(phi)
+        fn_s = _carry_normal(bond_normal_force[b], n)
+        ft = _carry_tangential(bond_shear_force[b], n, c, s)
+        mn_s = _carry_normal(bond_twist_moment[b], n)
+        mt = _carry_tangential(bond_bend_moment[b], n, c, s)
+
+        # Potyondy-Cundall increments: dFn = -vn Sn A dt, dFt = -vt St A dt, dMn = -wn St J dt, dMt = -wt Sn I dt
+        fn_s = fn_s - vn_s * (sn * area * dt)
+        ft = ft - vt * (st * area * dt)
+        mn_s = mn_s - wn_s * (st * polar * dt)
+        mt = mt - wt * (sn * inertia * dt)
+
+        # breakage: sigma_max = -Fn/A + |Mt| R/I > sigma_c or tau_max = |Ft|/A + |Mn| R/J > tau_c, both
+        # sides times A R (> 0; R A/I = 4/R, R A/J = 2/R); fn_s > 0 when the bond is stretched
+        area_r = area * rb
+        if exceeds(wp.float32(4.0), mt, bond_critical_normal_stress[b] * area_r - fn_s * rb) or exceeds(
+                rb, ft, bond_critical_shear_stress[b] * area_r - wp.float32(2.0) * wp.abs(mn_s)):
+            bond_active[b] = 0
+            bond_normal_force[b] = wp.vec3(0.0)
+            bond_shear_force[b] = wp.vec3(0.0)
+            bond_twist_moment[b] = wp.vec3(0.0)
+            bond_bend_moment[b] = wp.vec3(0.0)
+            return
+        fn = n * fn_s
+        mn = n * mn_s
+        bond_normal_force[b] = fn
+        bond_shear_force[b] = ft
+        bond_twist_moment[b] = mn
+        bond_bend_moment[b] = mt
+
+        f = fn + ft
+        m = mn + mt
+        if wp.static(DAMP):
+            im = inv_mass[i] + inv_mass[j]
+            ii = inv_inertia[i] + inv_inertia[j]
+            if im > wp.float32(0.0):
+                # bond damping: c = 2 ratio sqrt(m_eff k) on the normal and shear springs
+                f = f - n * (vn_s * wp.float32(2.0) * damping_ratio * wp.sqrt(sn * area / im)) - vt * (
+                    wp.float32(2.0) * damping_ratio * wp.sqrt(st * area / im))
+            if ii > wp.float32(0.0):
+                m = m - n * (wn_s * wp.float32(2.0) * damping_ratio * wp.sqrt(st * polar / ii)) - wt * (
+                    wp.float32(2.0) * damping_ratio * wp.sqrt(sn * inertia / ii))
+        t_i = m + wp.cross(ci, f)
+        t_j = -m - wp.cross(cj, f)
+        if wp.static(GATHER):
+            bond_force[b] = f
+            bond_torque_i[b] = t_i
+            bond_torque_j[b] = t_j
+        else:
+            wp.atomic_add(force, i, f)
+            wp.atomic_sub(force, j, f)
+            wp.atomic_add(torque, i, t_i)
+            wp.atomic_add(torque, j, t_j)
+
+    return parallel_bond_forces
+
+
+@wp.kernel(enable_backward=False)
 def sync_kinematics64(position: wp.array(dtype=wp.vec3), velocity: wp.array(dtype=wp.vec3),
                       angular_velocity: wp.array(dtype=wp.vec3), position64: wp.array(dtype=wp.vec3d),
                       velocity64: wp.array(dtype=wp.vec3d), angular_velocity64: wp.array(dtype=wp.vec3d)):
@@ -90,177 +255,42 @@ def sync_kinematics64(position: wp.array(dtype=wp.vec3), velocity: wp.array(dtyp
     angular_velocity64[i] = synced64(angular_velocity[i], angular_velocity64[i])
 
 
-@wp.kernel
-def parallel_bond_forces(
-    bond_pairs: wp.array2d(dtype=wp.int32),
-    bond_active: wp.array(dtype=wp.int32),
-    bond_normal_force: wp.array(dtype=wp.vec3),
-    bond_shear_force: wp.array(dtype=wp.vec3),
-    bond_twist_moment: wp.array(dtype=wp.vec3),
-    bond_bend_moment: wp.array(dtype=wp.vec3),
-    bond_normal_stiffness: wp.array(dtype=wp.float32),
-    bond_shear_stiffness: wp.array(dtype=wp.float32),
-    bond_critical_normal_stress: wp.array(dtype=wp.float32),
-    bond_critical_shear_stress: wp.array(dtype=wp.float32),
-    bond_radius: wp.array(dtype=wp.float32),
-    position: wp.array(dtype=wp.vec3),
-    velocity: wp.array(dtype=wp.vec3),
-    angular_velocity: wp.array(dtype=wp.vec3),
-    radius: wp.array(dtype=wp.float32),
-    active: wp.array(dtype=wp.int32),
-    inv_mass: wp.array(dtype=wp.float32),
-    inv_inertia: wp.array(dtype=wp.float32),
-    dt: float,
-    damping_ratio: float,
-    force: wp.array(dtype=wp.vec3),
-    torque: wp.array(dtype=wp.vec3),
-    kinematics64: int,
-    position64: wp.array(dtype=wp.vec3d),
-    velocity64: wp.array(dtype=wp.vec3d),
-    angular_velocity64: wp.array(dtype=wp.vec3d),
-):
-    b = wp.tid()
-    if bond_active[b] == 0:
-        return
-    i = bond_pairs[b, 0]
-    j = bond_pairs[b, 1]
-    if active[i] == 0 or active[j] == 0:
-        # a sphere left the domain: its bonds go with it
-        bond_active[b] = 0
-        return
-    # the bond's kinematics in float64 (the float64 state when the model carries it, synced
-    # with the float32 arrays by sync_kinematics64 just before)
-    if kinematics64 != 0:
-        xi = position64[i]
-        xj = position64[j]
-        ui = velocity64[i]
-        uj = velocity64[j]
-        wi64 = angular_velocity64[i]
-        wj64 = angular_velocity64[j]
-    else:
-        xi = wp.vec3d(position[i])
-        xj = wp.vec3d(position[j])
-        ui = wp.vec3d(velocity[i])
-        uj = wp.vec3d(velocity[j])
-        wi64 = wp.vec3d(angular_velocity[i])
-        wj64 = wp.vec3d(angular_velocity[j])
-    d64 = xj - xi
-    dist64 = wp.length(d64)
-    if dist64 <= wp.float64(0.0):
-        return
-    n64 = d64 / dist64
-    ri = radius[i]
-    rj = radius[j]
-    # contact point on the line of centres, midway through the gap/overlap
-    ci64 = n64 * (wp.float64(ri) + wp.float64(0.5) * (dist64 - wp.float64(ri) - wp.float64(rj)))
-    cj64 = ci64 - d64
-    v_rel = wp.vec3((ui + wp.cross(wi64, ci64)) - (uj + wp.cross(wj64, cj64)))
-    w_rel = wp.vec3(wi64 - wj64)
-    n = wp.vec3(n64)
-    ci = wp.vec3(ci64)
-    cj = wp.vec3(cj64)
-    wi = wp.vec3(wi64)
-    wj = wp.vec3(wj64)
-    vn = n * wp.dot(v_rel, n)
-    vt = v_rel - vn
-    wn = n * wp.dot(w_rel, n)
-    wt = w_rel - wn
-
-    rb = bond_radius[b]
-    # Bonding V2 cross-section: A = pi R^2, J = pi R^4 / 2, I = J / 2
-    area = PI * rb * rb
-    polar = 0.5 * PI * rb * rb * rb * rb
-    inertia = 0.5 * polar
-    sn = bond_normal_stiffness[b]
-    st = bond_shear_stiffness[b]
-
-    # carry the stored force/moments with the bond (objectivity), mean spin about n
-    phi = wp.dot(0.5 * (wi + wj), n) * dt
-    c = wp.cos(phi)
-    s = wp.sin(phi)
-    fn = _carry_normal(bond_normal_force[b], n)
-    ft = _carry_tangential(bond_shear_force[b], n, c, s)
-    mn = _carry_normal(bond_twist_moment[b], n)
-    mt = _carry_tangential(bond_bend_moment[b], n, c, s)
-
-    # Potyondy-Cundall increments: dFn = -vn Sn A dt, dFt = -vt St A dt, dMn = -wn St J dt, dMt = -wt Sn I dt
-    fn = fn - vn * (sn * area * dt)
-    ft = ft - vt * (st * area * dt)
-    mn = mn - wn * (st * polar * dt)
-    mt = mt - wt * (sn * inertia * dt)
-
-    # breakage: sigma_max = -Fn/A + |Mt| R/I (tension positive), tau_max = |Ft|/A + |Mn| R/J
-    tension = wp.dot(fn, n)  # force on i towards j: > 0 when the bond is stretched
-    sigma = tension / area + wp.length(mt) * rb / inertia
-    tau = wp.length(ft) / area + wp.length(mn) * rb / polar
-    if sigma > bond_critical_normal_stress[b] or tau > bond_critical_shear_stress[b]:
-        bond_active[b] = 0
-        bond_normal_force[b] = wp.vec3(0.0)
-        bond_shear_force[b] = wp.vec3(0.0)
-        bond_twist_moment[b] = wp.vec3(0.0)
-        bond_bend_moment[b] = wp.vec3(0.0)
-        return
-    bond_normal_force[b] = fn
-    bond_shear_force[b] = ft
-    bond_twist_moment[b] = mn
-    bond_bend_moment[b] = mt
-
-    f = fn + ft
-    m = mn + mt
-    if damping_ratio > 0.0:
-        im = inv_mass[i] + inv_mass[j]
-        ii = inv_inertia[i] + inv_inertia[j]
-        if im > 0.0:
-            # bond damping: c = 2 ratio sqrt(m_eff k) on the normal and shear springs
-            f = f - vn * (2.0 * damping_ratio * wp.sqrt(sn * area / im)) - vt * (
-                2.0 * damping_ratio * wp.sqrt(st * area / im))
-        if ii > 0.0:
-            m = m - wn * (2.0 * damping_ratio * wp.sqrt(st * polar / ii)) - wt * (
-                2.0 * damping_ratio * wp.sqrt(sn * inertia / ii))
-    wp.atomic_add(force, i, f)
-    wp.atomic_add(force, j, -f)
-    wp.atomic_add(torque, i, m + wp.cross(ci, f))
-    wp.atomic_add(torque, j, -m - wp.cross(cj, f))
-
-
-@wp.func
-def _strict_sign(x: float):
-    r = 0.0
-    if x > 0.0:
-        r = 1.0
-    elif x < 0.0:
-        r = -1.0
-    return r
-
-
-@wp.kernel
-def local_damping(
-    force: wp.array(dtype=wp.vec3),
-    torque: wp.array(dtype=wp.vec3),
-    velocity: wp.array(dtype=wp.vec3),
-    angular_velocity: wp.array(dtype=wp.vec3),
-    mass: wp.array(dtype=wp.float32),
-    inv_mass: wp.array(dtype=wp.float32),
-    body: wp.array(dtype=wp.int32),
-    active: wp.array(dtype=wp.int32),
-    gravity: wp.vec3,
-    alpha: float,
-):
+@wp.kernel(enable_backward=False)
+def local_damping(force: wp.array(dtype=wp.vec3), torque: wp.array(dtype=wp.vec3),
+                  velocity: wp.array(dtype=wp.vec3), angular_velocity: wp.array(dtype=wp.vec3),
+                  mass: wp.array(dtype=wp.float32), inv_mass: wp.array(dtype=wp.float32),
+                  body: wp.array(dtype=wp.int32), active: wp.array(dtype=wp.int32), gravity: wp.vec3,
+                  alpha: wp.float32):
+    # the integrator's local damping as a pass of its own (for accumulate_bond_forces)
     i = wp.tid()
-    if active[i] == 0 or body[i] < 0 or inv_mass[i] == 0.0:
+    if active[i] == 0 or body[i] < 0 or inv_mass[i] == wp.float32(0.0):
         return
-    # Cundall local damping (Potyondy & Cundall 2004): F_d = -alpha |F_unbalanced| sign(v), per component
-    f = force[i] + gravity * mass[i]
-    v = velocity[i]
-    t = torque[i]
-    w = angular_velocity[i]
-    df = wp.vec3(0.0)
-    dq = wp.vec3(0.0)
-    for k in range(3):
-        df[k] = -alpha * wp.abs(f[k]) * _strict_sign(v[k])
-        dq[k] = -alpha * wp.abs(t[k]) * _strict_sign(w[k])
-    force[i] = force[i] + df
-    torque[i] = torque[i] + dq
+    force[i] = force[i] + cundall_local_damping(force[i] + gravity * mass[i], velocity[i], alpha)
+    torque[i] = torque[i] + cundall_local_damping(torque[i], angular_velocity[i], alpha)
+
+
+def bond_kernel_inputs(sim, gather_outputs=None) -> list:
+    """The bond kernel's inputs for a simulation (the per-bond outputs: ``gather_outputs`` or dummies)."""
+    st = sim.state
+    outs = gather_outputs or (st.bond_normal_force,) * 3
+    return [st.bond_pairs, st.bond_active, st.bond_normal_force, st.bond_shear_force, st.bond_twist_moment,
+            st.bond_bend_moment, st.bond_normal_stiffness, st.bond_shear_stiffness,
+            st.bond_critical_normal_stress, st.bond_critical_shear_stress, st.bond_radius,
+            st.position, st.velocity, st.angular_velocity, st.radius, st.active, st.inv_mass, st.inv_inertia,
+            st.position64, st.velocity64, st.angular_velocity64, float(sim.dt), sim.bond_damping_ratio,
+            st.force, st.torque, *outs]
+
+
+def bond_lists(pairs: np.ndarray, n_spheres: int) -> tuple[np.ndarray, np.ndarray]:
+    """Each sphere's bonds (CSR: start (n+1,), entries 2 b + side, side 0 for the bond's i, 1 for its j),
+    in bond order: the order the integrator sums a sphere's bond forces in (gather)."""
+    b = np.arange(len(pairs), dtype=np.int64)
+    owner = np.concatenate([pairs[:, 0], pairs[:, 1]]).astype(np.int64)
+    code = np.concatenate([2 * b, 2 * b + 1])
+    order = np.lexsort((code, owner))
+    start = np.zeros(n_spheres + 1, dtype=np.int32)
+    start[1:] = np.cumsum(np.bincount(owner, minlength=n_spheres)[:n_spheres])
+    return start, code[order].astype(np.int32)
 
 
 def local_damping_coefficient(sim) -> float:
@@ -291,9 +321,12 @@ def set_bond_damping(sim, damping_ratio: float) -> None:
 
 
 def accumulate_bond_forces(sim) -> None:
-    """Add the parallel-bond forces/torques of all intact bonds into ``sim.state.force/torque``.
+    """Add the parallel-bond forces/torques of all intact bonds into ``sim.state.force/torque``
+    (and the local damping of bonded spheres, when on), as one pass of its own.
 
-    Called by ``Simulation`` once per step after the contact forces and before integration.
+    ``Simulation`` runs the same kernel inside its step (fused with the contact kernel's float64
+    sync and the integrator); this stand-alone pass serves tests that drive the bond kernel on
+    prescribed motion.
     """
     st = sim.state
     if st.kinematics64 and st.n_used > 0:
@@ -302,24 +335,16 @@ def accumulate_bond_forces(sim) -> None:
     nb = int(st.n_bonds_used)
     if nb == 0:
         return
-    wp.launch(parallel_bond_forces, dim=nb, device=sim.device, inputs=[
-        st.bond_pairs, st.bond_active, st.bond_normal_force, st.bond_shear_force, st.bond_twist_moment,
-        st.bond_bend_moment, st.bond_normal_stiffness, st.bond_shear_stiffness,
-        st.bond_critical_normal_stress, st.bond_critical_shear_stress, st.bond_radius,
-        st.position, st.velocity, st.angular_velocity, st.radius, st.active, st.inv_mass, st.inv_inertia,
-        float(sim.dt), bond_damping_ratio(sim), st.force, st.torque, int(st.kinematics64), st.position64,
-        st.velocity64, st.angular_velocity64])
-    alpha = local_damping_coefficient(sim)
-    if alpha > 0.0:
+    kernel = bond_kernel(bool(st.kinematics64), sim.bond_damping_ratio > 0.0, False)
+    wp.launch(kernel, dim=nb, device=sim.device, inputs=bond_kernel_inputs(sim))
+    if sim.bond_local_damping > 0.0:
         wp.launch(local_damping, dim=int(st.n_used), device=sim.device, inputs=[
             st.force, st.torque, st.velocity, st.angular_velocity, st.mass, st.inv_mass, st.body, st.active,
-            wp.vec3(*sim.model.gravity), alpha])
+            wp.vec3(*sim.model.gravity), sim.bond_local_damping])
 
 
 def bond_stresses(sim):
     """(sigma_max, tau_max) of every used bond slot, Pa, from the stored forces (numpy, for checks)."""
-    import numpy as np
-
     st = sim.state
     nb = int(st.n_bonds_used)
     rb = st.bond_radius.numpy()[:nb].astype(np.float64)
@@ -344,8 +369,6 @@ def bond_elastic_energy(sim) -> float:
 
     Parallel-bond springs: E = |Fn|^2 / (2 Sn A) + |Ft|^2 / (2 St A) + |Mn|^2 / (2 St J) + |Mt|^2 / (2 Sn I).
     """
-    import numpy as np
-
     st = sim.state
     nb = int(st.n_bonds_used)
     if nb == 0:

@@ -6,7 +6,13 @@ search visits the 27 surrounding cells in one tight loop (measured ~10% faster t
 ``hash_grid_query`` for a whole rebuild on the CPU; it also needs no CUDA-specific grid).
 
 The lists hold every sphere pair (and sphere-triangle pair) closer than the contact distance
-plus ``skin``. They are rebuilt only when some sphere has moved more than ``skin / 2`` since
+plus ``skin``: a half list (each pair once, in the lower index's row) for the scatter contact
+kernel, or a full list (each pair in both rows) for the gather kernel. Row ``r`` belongs to sphere
+``order[r]``: the identity, or the cell order of the last build (a launch in cell order puts
+neighbouring spheres on neighbouring threads). Slot ``k`` of row ``r`` is at ``r * row_stride +
+k * slot_stride``: per sphere (``row_stride = max_nbr``, the CPU default: one sphere's partners
+are contiguous) or per slot (``slot_stride = capacity``, the CUDA default: a warp's threads read
+consecutive words). They are rebuilt only when some sphere has moved more than ``skin / 2`` since
 the last build (or a wall has moved so far that ``sphere + wall`` motion may exceed the skin).
 Contact history (tangential displacement, rolling spring) is carried across a rebuild, keyed
 by the partner's sphere index or the triangle index. Memory is O(N * max neighbours); a build
@@ -58,7 +64,7 @@ def wrapped_index(cx: int, cy: int, cz: int, nx: int, ny: int, nz: int) -> int:
     return (z * ny + y) * nx + x
 
 
-@wp.kernel
+@wp.kernel(enable_backward=False)
 def assign_cells(position: wp.array(dtype=wp.vec3), active: wp.array(dtype=wp.int32), lower: wp.vec3,
                  inv_cell: wp.float32, nx: int, ny: int, nz: int, keys: wp.array(dtype=wp.int32),
                  values: wp.array(dtype=wp.int32)):
@@ -70,7 +76,7 @@ def assign_cells(position: wp.array(dtype=wp.vec3), active: wp.array(dtype=wp.in
     values[i] = i
 
 
-@wp.kernel
+@wp.kernel(enable_backward=False)
 def cell_bounds(keys: wp.array(dtype=wp.int32), n: int, n_cells: int, cell_start: wp.array(dtype=wp.int32),
                 cell_end: wp.array(dtype=wp.int32)):
     s = wp.tid()
@@ -83,28 +89,46 @@ def cell_bounds(keys: wp.array(dtype=wp.int32), n: int, n_cells: int, cell_start
         cell_end[k] = s + 1
 
 
-@wp.kernel
+@wp.func
+def previous_row(i: int, ordered: int, old_rank: wp.array(dtype=wp.int32), old_n: int,
+                 old_count: wp.array(dtype=wp.int32), row_stride: int):
+    # (start, length) of sphere i's row in the last build (length 0 if it was inserted since)
+    old_row = i
+    if ordered != 0:
+        old_row = old_rank[i]
+    n_old = int(0)
+    if i < old_n:
+        n_old = old_count[old_row]
+    return old_row * row_stride, n_old
+
+
+@wp.kernel(enable_backward=False)
 def build_pair_list(
     cell_start: wp.array(dtype=wp.int32), cell_end: wp.array(dtype=wp.int32), sorted_index: wp.array(dtype=wp.int32),
     lower: wp.vec3, inv_cell: wp.float32, nx: int, ny: int, nz: int, position: wp.array(dtype=wp.vec3),
     radius: wp.array(dtype=wp.float32),
     active: wp.array(dtype=wp.int32), body: wp.array(dtype=wp.int32), same_body_contacts: int,
-    max_radius: wp.float32, skin: wp.float32, max_nbr: int,
+    max_radius: wp.float32, skin: wp.float32, max_nbr: int, full: int, ordered: int,
+    new_order: wp.array(dtype=wp.int32), old_rank: wp.array(dtype=wp.int32), old_n: int, row_stride: int,
+    slot_stride: int,
     old_count: wp.array(dtype=wp.int32), old_j: wp.array(dtype=wp.int32), old_shear: wp.array(dtype=wp.vec3),
     old_roll: wp.array(dtype=wp.vec3), carry_roll: int,
     new_count: wp.array(dtype=wp.int32), new_j: wp.array(dtype=wp.int32), new_shear: wp.array(dtype=wp.vec3),
     new_roll: wp.array(dtype=wp.vec3), overflow: wp.array(dtype=wp.int32),
 ):
-    i = wp.tid()
+    row = wp.tid()
+    i = row
+    if ordered != 0:
+        i = new_order[row]
     if active[i] == 0:
-        new_count[i] = 0
+        new_count[row] = 0
         return
     p = position[i]
     ri = radius[i]
     bi = body[i]
-    base = i * max_nbr
+    base = row * row_stride
     c = int(0)
-    n_old = old_count[i]
+    old_base, n_old = previous_row(i, ordered, old_rank, old_n, old_count, row_stride)
     cx = int(wp.floor((p[0] - lower[0]) * inv_cell))
     cy = int(wp.floor((p[1] - lower[1]) * inv_cell))
     cz = int(wp.floor((p[2] - lower[2]) * inv_cell))
@@ -117,31 +141,32 @@ def build_pair_list(
         yy = y
         for dy in range(3):
             x = x0
-            row = (z * ny + yy) * nx
+            crow = (z * ny + yy) * nx
             for dx in range(3):
-                cell = row + x
+                cell = crow + x
                 x += 1
                 if x == nx:
                     x = 0
                 for sidx in range(cell_start[cell], cell_end[cell]):
                     j = sorted_index[sidx]
-                    if j <= i:
+                    # half list: each pair once, in the lower index's row; full list: in both rows
+                    if j == i or (full == 0 and j < i):
                         continue
                     if same_body_contacts == 0 and bi >= 0 and body[j] == bi:
                         continue
                     cut = ri + radius[j] + skin
                     if wp.length_sq(p - position[j]) < cut * cut:
                         if c < max_nbr:
-                            slot = base + c
+                            slot = base + c * slot_stride
                             new_j[slot] = j
                             s = wp.vec3(0.0)
                             m = wp.vec3(0.0)
                             # carry contact history keyed by the partner index
                             for k in range(n_old):
-                                if old_j[base + k] == j:
-                                    s = old_shear[base + k]
+                                if old_j[old_base + k * slot_stride] == j:
+                                    s = old_shear[old_base + k * slot_stride]
                                     if carry_roll != 0:
-                                        m = old_roll[base + k]
+                                        m = old_roll[old_base + k * slot_stride]
                                     break
                             new_shear[slot] = s
                             if carry_roll != 0:
@@ -156,27 +181,31 @@ def build_pair_list(
     if c > max_nbr:
         wp.atomic_max(overflow, 0, c)
         c = max_nbr
-    new_count[i] = c
+    new_count[row] = c
 
 
-@wp.kernel
+@wp.kernel(enable_backward=False)
 def build_wall_list(
     position: wp.array(dtype=wp.vec3), radius: wp.array(dtype=wp.float32), active: wp.array(dtype=wp.int32),
     mesh_ids: wp.array(dtype=wp.uint64), face_offset: wp.array(dtype=wp.int32), n_walls: int,
     wall_offset: wp.array(dtype=wp.vec3), verts: wp.array(dtype=wp.vec3), faces: wp.array(dtype=wp.int32),
-    skin: wp.float32, max_wall: int,
+    skin: wp.float32, max_wall: int, ordered: int, new_order: wp.array(dtype=wp.int32),
+    old_rank: wp.array(dtype=wp.int32), old_n: int, row_stride: int, slot_stride: int,
     old_count: wp.array(dtype=wp.int32), old_tri: wp.array(dtype=wp.int32), old_shear: wp.array(dtype=wp.vec3),
     old_roll: wp.array(dtype=wp.vec3), old_flag: wp.array(dtype=wp.int32),
     new_count: wp.array(dtype=wp.int32), new_tri: wp.array(dtype=wp.int32), new_shear: wp.array(dtype=wp.vec3),
     new_roll: wp.array(dtype=wp.vec3), new_flag: wp.array(dtype=wp.int32), overflow: wp.array(dtype=wp.int32),
 ):
-    i = wp.tid()
+    row = wp.tid()
+    i = row
+    if ordered != 0:
+        i = new_order[row]
     if active[i] == 0:
-        new_count[i] = 0
+        new_count[row] = 0
         return
     reach = radius[i] + skin
-    base = i * max_wall
-    n_old = old_count[i]
+    base = row * row_stride
+    old_base, n_old = previous_row(i, ordered, old_rank, old_n, old_count, row_stride)
     c = int(0)
     for w in range(n_walls):
         p = position[i] - wall_offset[w]
@@ -189,17 +218,17 @@ def build_wall_list(
             q = triangle_closest_feature(p, verts[faces[3 * t]], verts[faces[3 * t + 1]], verts[faces[3 * t + 2]])
             if wp.length_sq(p - wp.vec3(q[0], q[1], q[2])) < reach * reach:
                 if c < max_wall:
-                    slot = base + c
+                    slot = base + c * slot_stride
                     new_tri[slot] = t
                     s = wp.vec3(0.0)
                     m = wp.vec3(0.0)
                     f = int(0)
                     # carry contact history keyed by the triangle index
                     for k in range(n_old):
-                        if old_tri[base + k] == t:
-                            s = old_shear[base + k]
-                            m = old_roll[base + k]
-                            f = old_flag[base + k]
+                        if old_tri[old_base + k * slot_stride] == t:
+                            s = old_shear[old_base + k * slot_stride]
+                            m = old_roll[old_base + k * slot_stride]
+                            f = old_flag[old_base + k * slot_stride]
                             break
                     new_shear[slot] = s
                     new_roll[slot] = m
@@ -208,26 +237,48 @@ def build_wall_list(
     if c > max_wall:
         wp.atomic_max(overflow, 1, c)
         c = max_wall
-    new_count[i] = c
+    new_count[row] = c
+
+
+@wp.kernel(enable_backward=False)
+def invert_order(order: wp.array(dtype=wp.int32), rank: wp.array(dtype=wp.int32)):
+    r = wp.tid()
+    rank[order[r]] = r
 
 
 class NeighbourLists:
-    """Double-buffered Verlet pair list and wall-candidate list with their contact history."""
+    """Double-buffered Verlet pair list and wall-candidate list with their contact history.
 
-    def __init__(self, device, capacity: int, max_nbr: int, max_wall: int, type_c: bool):
+    full: both rows hold a pair (gather); per_slot: the per-slot layout; ordered: rows in the cell
+    order of each build (``order[cur]`` maps rows to spheres, ``rank[cur]`` spheres to rows).
+    """
+
+    def __init__(self, device, capacity: int, max_nbr: int, max_wall: int, type_c: bool, full: bool = False,
+                 per_slot: bool = False, ordered: bool = False):
         self.device = device
         self.capacity = capacity
         self.type_c = type_c
+        self.full = bool(full)
+        self.per_slot = bool(per_slot)
+        self.ordered = bool(ordered)
         self.max_nbr = max_nbr
         self.max_wall = max_wall
         self.pairs = [self._pair_buffers(max_nbr) for _ in range(2)]
         self.walls = [self._wall_buffers(max_wall) for _ in range(2)]
+        identity = np.arange(capacity, dtype=np.int32)
+        self.orders = [wp.array(identity, dtype=wp.int32, device=device) for _ in range(2)]
+        self.ranks = [wp.array(identity, dtype=wp.int32, device=device) for _ in range(2)]
         self.cur = 0
+        self.n_built = 0  # spheres (slots) the current build covered
         self.overflow = wp.zeros(2, dtype=wp.int32, device=device)
         self.grid_dims = None
         self.keys = wp.zeros(2 * capacity, dtype=wp.int32, device=device)      # radix sort needs 2n
         self.values = wp.zeros(2 * capacity, dtype=wp.int32, device=device)
         self.builds = 0
+
+    def strides(self, k: int) -> tuple[int, int]:
+        """(row stride, slot stride) of a list with k slots per row."""
+        return (1, self.capacity) if self.per_slot else (k, 1)
 
     def _pair_buffers(self, k: int) -> dict:
         d, n = self.device, self.capacity
@@ -252,6 +303,33 @@ class NeighbourLists:
     def wall(self) -> dict:
         return self.walls[self.cur]
 
+    @property
+    def order(self):
+        """Row -> sphere of the current build."""
+        return self.orders[self.cur]
+
+    def rows(self, values: np.ndarray, k: int) -> np.ndarray:
+        """A list array (capacity * k entries, any trailing shape) as (capacity rows, k slots, ...)."""
+        tail = values.shape[1:]
+        if self.per_slot:
+            return np.swapaxes(values.reshape((k, self.capacity) + tail), 0, 1)
+        return values.reshape((self.capacity, k) + tail)
+
+    def _flat(self, rows: np.ndarray) -> np.ndarray:
+        if self.per_slot:
+            rows = np.swapaxes(rows, 0, 1)
+        return np.ascontiguousarray(rows).reshape((-1,) + rows.shape[2:])
+
+    def pairs_of_rows(self, n_used: int) -> tuple[np.ndarray, np.ndarray]:
+        """(i, j) sphere indices of every listed pair of the current build (numpy, for read-outs)."""
+        cnt = self.pair["count"].numpy()
+        js = self.rows(self.pair["j"].numpy(), self.max_nbr)
+        mask = np.arange(self.max_nbr)[None, :] < cnt[:, None]
+        owner = self.order.numpy() if self.ordered else np.arange(self.capacity)
+        ii = np.repeat(owner[:, None], self.max_nbr, axis=1)[mask]
+        keep = ii < n_used
+        return ii[keep], js[mask][keep]
+
     def _cells(self, lower: np.ndarray, upper: np.ndarray, cell: float, n_used: int) -> tuple[int, int, int]:
         """Dimensions of the wrapped cell grid: the domain in cells, shrunk to ~4 cells per sphere."""
         ext = np.maximum(upper - lower, cell)
@@ -268,34 +346,27 @@ class NeighbourLists:
             self.grid_dims = dims
         return dims
 
-    def _grow(self, which: str, needed: int, n_used: int) -> None:
+    def _grow(self, which: str, needed: int) -> None:
         """Enlarge one list (history of the current build is rebuilt from the old one next)."""
         k = int(math.ceil(needed * 1.25)) + 2
         if which == "pair":
-            old = self.pairs[self.cur]
+            old, k_old, names = self.pairs[self.cur], self.max_nbr, ("j", "shear") + (("roll",) if self.type_c else ())
             self.max_nbr = k
             fresh = [self._pair_buffers(k) for _ in range(2)]
-            # re-layout the current list into the new stride so history survives
-            cnt = old["count"].numpy()
-            stride_old = len(old["j"].numpy()) // self.capacity
-            for name in ("j", "shear") + (("roll",) if self.type_c else ()):
-                src = old[name].numpy().reshape(self.capacity, stride_old, *old[name].numpy().shape[1:])
-                dst = np.zeros((self.capacity, k) + src.shape[2:], dtype=src.dtype)
-                dst[:, :stride_old] = src
-                fresh[self.cur][name].assign(dst.reshape((self.capacity * k,) + src.shape[2:]))
-            fresh[self.cur]["count"].assign(cnt)
-            self.pairs = fresh
         else:
-            old = self.walls[self.cur]
-            stride_old = self.max_wall
+            old, k_old, names = self.walls[self.cur], self.max_wall, ("tri", "shear", "roll", "flag")
             self.max_wall = k
             fresh = [self._wall_buffers(k) for _ in range(2)]
-            for name in ("tri", "shear", "roll", "flag"):
-                src = old[name].numpy().reshape(self.capacity, stride_old, *old[name].numpy().shape[1:])
-                dst = np.zeros((self.capacity, k) + src.shape[2:], dtype=src.dtype)
-                dst[:, :stride_old] = src
-                fresh[self.cur][name].assign(dst.reshape((self.capacity * k,) + src.shape[2:]))
-            fresh[self.cur]["count"].assign(old["count"].numpy())
+        # re-layout the current list into the new stride so history survives
+        for name in names:
+            src = self.rows(old[name].numpy(), k_old)
+            dst = np.zeros((self.capacity, k) + src.shape[2:], dtype=src.dtype)
+            dst[:, :k_old] = src
+            fresh[self.cur][name].assign(self._flat(dst))
+        fresh[self.cur]["count"].assign(old["count"].numpy())
+        if which == "pair":
+            self.pairs = fresh
+        else:
             self.walls = fresh
 
     def rebuild(self, model, state, n_used: int, skin: float, max_radius: float, same_body_contacts: bool,
@@ -306,6 +377,7 @@ class NeighbourLists:
         lo, hi = model.domain
         cell = 2.0 * max_radius + skin
         lower = wp.vec3(*np.asarray(lo, dtype=np.float32))
+        new = 1 - self.cur
         while True:
             nx, ny, nz = self._cells(np.asarray(lo), np.asarray(hi), cell, n_used)
             inv_cell = float(1.0 / cell)
@@ -317,28 +389,38 @@ class NeighbourLists:
             self.cell_end.zero_()
             wp.launch(cell_bounds, dim=n_used, device=self.device, inputs=[
                 self.keys, n_used, nx * ny * nz, self.cell_start, self.cell_end])
+            if self.ordered:
+                # the new rows: spheres in cell order (removed ones last)
+                wp.copy(self.orders[new], self.values, count=n_used)
+                wp.launch(invert_order, dim=n_used, device=self.device, inputs=[self.orders[new], self.ranks[new]])
             self.overflow.zero_()
-            old, new = self.pairs[self.cur], self.pairs[1 - self.cur]
+            ordered = int(self.ordered)
+            rs, ss = self.strides(self.max_nbr)
+            old_p, new_p = self.pairs[self.cur], self.pairs[new]
             wp.launch(build_pair_list, dim=n_used, device=self.device, inputs=[
                 self.cell_start, self.cell_end, self.values, lower, inv_cell, nx, ny, nz, state.position,
                 state.radius, state.active, state.body, int(same_body_contacts),
-                float(max_radius), float(skin), self.max_nbr,
-                old["count"], old["j"], old["shear"], old["roll"], int(self.type_c),
-                new["count"], new["j"], new["shear"], new["roll"], self.overflow])
-            oldw, neww = self.walls[self.cur], self.walls[1 - self.cur]
+                float(max_radius), float(skin), self.max_nbr, int(self.full), ordered, self.orders[new],
+                self.ranks[self.cur], self.n_built, rs, ss,
+                old_p["count"], old_p["j"], old_p["shear"], old_p["roll"], int(self.type_c),
+                new_p["count"], new_p["j"], new_p["shear"], new_p["roll"], self.overflow])
+            old_w, new_w = self.walls[self.cur], self.walls[new]
             if model.n_walls:
+                rs, ss = self.strides(self.max_wall)
                 wp.launch(build_wall_list, dim=n_used, device=self.device, inputs=[
                     state.position, state.radius, state.active, model.wall_mesh_ids, model.wall_face_offset,
                     model.n_walls, wall_offset, model.wall_vertices, model.wall_faces, float(skin), self.max_wall,
-                    oldw["count"], oldw["tri"], oldw["shear"], oldw["roll"], oldw["flag"],
-                    neww["count"], neww["tri"], neww["shear"], neww["roll"], neww["flag"], self.overflow])
+                    ordered, self.orders[new], self.ranks[self.cur], self.n_built, rs, ss,
+                    old_w["count"], old_w["tri"], old_w["shear"], old_w["roll"], old_w["flag"],
+                    new_w["count"], new_w["tri"], new_w["shear"], new_w["roll"], new_w["flag"], self.overflow])
             ov = self.overflow.numpy()
             if ov[0] > self.max_nbr:
-                self._grow("pair", int(ov[0]), n_used)
+                self._grow("pair", int(ov[0]))
                 continue
             if ov[1] > self.max_wall:
-                self._grow("wall", int(ov[1]), n_used)
+                self._grow("wall", int(ov[1]))
                 continue
             break
-        self.cur = 1 - self.cur
+        self.cur = new
+        self.n_built = n_used
         self.builds += 1

@@ -1,9 +1,18 @@
-"""Simulation: steps a Model's State with Warp kernels (CPU by default, CUDA graph when present).
+"""Simulation: steps a Model's State with Warp kernels (CPU by default, CUDA graphs when present).
 
-One step = reset force/torque, one contact kernel (sphere-sphere and sphere-wall Hertz-Mindlin
-with friction and rolling friction), the parallel-bond hook, one integration kernel, the wall
-translation. The Verlet lists are rebuilt only when the integrator flags a displacement larger
-than the skin allows.
+One step = one contact kernel (sphere-sphere and sphere-wall Hertz-Mindlin with friction and
+rolling friction; bonded models also adopt float32 values written from outside into their float64
+kinematics there), the parallel-bond kernel, one integration kernel (with the bond forces
+gathered per sphere and Cundall's local damping, where on), the wall translation; the scatter
+form of the forces (the CPU default) adds a clearing pass first. The kernels are specialised for
+the simulation's settings at compile time (``demcal.dem.contact``).
+
+The Verlet lists are rebuilt when the integrator flags a displacement larger than the skin
+allows. The host checks that flag after every step, or, in batched mode (the CUDA default: one
+CUDA graph per batch), after every batch of K steps: K is chosen from the measured largest speed
+so that no sphere can move past the skin's safe share inside a batch, the threshold keeps room
+for the batch, and the integrator records the largest displacement and speed, so a batch that
+overran the skin anyway (contacts possibly missed) is reported as an error, never passed over.
 """
 
 from __future__ import annotations
@@ -17,18 +26,13 @@ from typing import Callable
 import numpy as np
 import warp as wp
 
+from demcal.dem import bonds as _bonds
 from demcal.dem import contact
 from demcal.dem.materials import BondParameters, rayleigh_time_step
 from demcal.dem.neighbours import NeighbourLists
 from demcal.dem.state import Model, bond_param_row, sphere_block
 from demcal.errors import DemcalError
 
-try:  # the parallel-bond kernel is written separately; the engine works without it
-    from demcal.dem import bonds as _bonds
-except ImportError as _exc:  # pragma: no cover - depends on the checkout
-    if "bonds" not in str(_exc):
-        raise
-    _bonds = None
 
 class _ReplayLaunch:
     """A recorded launch replayed with its packed arguments.
@@ -64,8 +68,12 @@ class _ReplayLaunch:
                 self._fast = None
 
 
-_ROLLING = {"none": contact.ROLLING_NONE, "A": contact.ROLLING_TYPE_A, "C": contact.ROLLING_TYPE_C,
-            "cdt": contact.ROLLING_CDT}
+FORCE_MODES = ("scatter", "gather")
+# displacement a batch of K steps may use up: this share of the skin (the rest is the threshold)
+BATCH_SKIN_SHARE = 0.25
+# bound on any sphere's speed inside a batch: this factor times the largest speed measured (a struck
+# sphere, or one pushed by a moving wall, may move faster than anything did before), plus g K dt
+BATCH_SPEED_FACTOR = 2.0
 
 
 @dataclass(frozen=True)
@@ -102,6 +110,23 @@ class Simulation:
         bond_damping_ratio: viscous damping of each parallel-bond spring, fraction of critical (0 = off,
             the default; see ``demcal.dem.bonds``).
         bond_local_damping: Cundall local damping coefficient of bonded spheres in [0, 1) (0 = off).
+        force_mode: "scatter" (half lists, reactions added to the partner: the CPU default, the
+            cheapest on one core) or "gather" (full lists, each sphere sums its own force: no float
+            atomics, bitwise repeatable on a GPU: the CUDA default).
+        batched: advance batches of up to ``graph_steps`` steps between host checks (the CUDA
+            default, one CUDA graph per batch length) instead of checking after every step (the
+            CPU default). The batch length is chosen from the measured speed.
+        graph_steps: the longest batch (rounded down to a power of two).
+        fixed_batch: always use batches of ``graph_steps`` steps, whatever the speed (for tests of
+            the overrun detection; a batch that overruns the skin raises).
+        use_cuda_graph: on CUDA, capture each batch as a graph (else launch its kernels one by one).
+        cell_order: launch the per-sphere kernels in the cell order of the last neighbour build
+            (neighbouring threads on neighbouring spheres; the CUDA default).
+        per_slot_lists: store list slot k of all spheres together (the default: coalesced reads on a
+            GPU, and on the CPU ~10-30 % faster at 50k-200k spheres than each sphere's slots together,
+            since slot k of consecutive spheres fills whole cache lines).
+        track_wall_forces: sum the force on each wall every step (``wall_force_on``; off by default).
+        block_dim: CUDA threads per block (default: 256, fewer for small systems so every SM works).
     """
 
     def __init__(self, model: Model, dt: float | None = None, rayleigh_fraction: float = 0.2, seed: int = 0, *,
@@ -109,15 +134,23 @@ class Simulation:
                  same_body_contacts: bool = False,
                  track_energy: bool = False, max_rayleigh_fraction: float = 0.5, skin: float | None = None,
                  reference_radius: float | None = None, check_every: int = 200, speed_limit: float | None = None,
-                 use_cuda_graph: bool = True, graph_steps: int = 20, max_neighbours: int = 16,
+                 use_cuda_graph: bool = True, graph_steps: int = 32, max_neighbours: int = 16,
                  max_wall_candidates: int = 8, bond_damping_ratio: float = 0.0, bond_local_damping: float = 0.0,
-                 _restoring: bool = False):
-        if rolling_model not in _ROLLING:
+                 force_mode: str | None = None, batched: bool | None = None, fixed_batch: bool = False,
+                 cell_order: bool | None = None, per_slot_lists: bool | None = None,
+                 track_wall_forces: bool = False, block_dim: int | None = None, _restoring: bool = False):
+        if rolling_model not in contact.ROLLING_MODELS:
             raise DemcalError(f"unknown rolling model {rolling_model!r}; use 'A', 'cdt', 'C' or 'none'",
                               field="rolling_model")
         if not 0.0 < rayleigh_fraction <= 1.0:
             raise DemcalError(f"must lie in (0, 1], got {rayleigh_fraction}; EDEM's default is 0.2",
                               field="rayleigh_fraction")
+        cuda = wp.get_device(model.device).is_cuda
+        force_mode = force_mode or ("gather" if cuda else "scatter")
+        if force_mode not in FORCE_MODES:
+            raise DemcalError(f"unknown force mode {force_mode!r}; use 'scatter' or 'gather'", field="force_mode")
+        if int(graph_steps) < 1:
+            raise DemcalError(f"must be >= 1, got {graph_steps}", field="graph_steps")
         self.model = model
         self.device = model.device
         self.state = model.state()
@@ -130,6 +163,17 @@ class Simulation:
         self.track_energy = bool(track_energy)
         self.max_rayleigh_fraction = float(max_rayleigh_fraction)
         self.check_every = max(1, int(check_every))
+        self.force_mode = force_mode
+        self.batched = bool(cuda if batched is None else batched)
+        self.graph_steps = 1 << (int(graph_steps).bit_length() - 1)   # a power of two
+        self.fixed_batch = bool(fixed_batch)
+        self.use_cuda_graph = bool(use_cuda_graph)
+        self.cell_order = bool(cuda if cell_order is None else cell_order)
+        self.per_slot_lists = True if per_slot_lists is None else bool(per_slot_lists)
+        self.track_wall_forces = bool(track_wall_forces)
+        self.block_dim = int(block_dim) if block_dim else None
+        self._launch_cache: dict = {}
+        self._graphs: dict = {}
         self._bond_damping_ratio = 0.0
         self._bond_local_damping = 0.0
         self.bond_damping_ratio = bond_damping_ratio
@@ -137,7 +181,7 @@ class Simulation:
         self.time = 0.0
         self.step_count = 0
         self.wall_time_s = 0.0
-        self._vtu_series: dict[str, list[tuple[float, str]]] = {}
+        self.vtu_series: dict[str, list[tuple[float, str]]] = {}
         st, d = self.state, self.device
         radii = model.initial.radii
         self.rayleigh_step = self._rayleigh_step(radii if len(radii) else
@@ -174,22 +218,42 @@ class Simulation:
         self.removed_count = wp.zeros(1, dtype=wp.int32, device=d)
         self.max_overlap_ratio = wp.zeros(1, dtype=wp.float32, device=d)
         self.threshold_sq = wp.zeros(1, dtype=wp.float32, device=d)
-        self.lists = NeighbourLists(d, cap, int(max_neighbours), int(max_wall_candidates),
-                                    rolling_model == "C")
-        self._graph = None
-        self._launches = None
-        self._threshold_walls = None
-        self._flag_host = self.rebuild_flag.numpy() if not self.device.is_cuda else None
-        self._graph_steps = max(1, int(graph_steps))
-        self._use_graph = bool(use_cuda_graph) and self.device.is_cuda
+        # recorded by the integrator: the largest squared displacement from the reference positions (since
+        # the last build) and the largest squared speed (since the last host check)
+        self.max_displacement_sq = wp.zeros(1, dtype=wp.float32, device=d)
+        self.max_speed_sq = wp.zeros(1, dtype=wp.float32, device=d)
+        # per-bond results and each sphere's bond list (gather)
+        gather_bonds = self.force_mode == "gather" and model.bond_capacity > 0
+        bcap = max(model.bond_capacity, 1) if gather_bonds else 1
+        self.bond_force, self.bond_torque_i, self.bond_torque_j = (wp.zeros(bcap, dtype=wp.vec3, device=d)
+                                                                   for _ in range(3))
+        self.bond_start = wp.zeros(cap + 1 if gather_bonds else 1, dtype=wp.int32, device=d)
+        self.bond_entries = wp.zeros(max(2 * model.bond_capacity, 1) if gather_bonds else 1, dtype=wp.int32,
+                                     device=d)
+        self.lists = NeighbourLists(d, cap, int(max_neighbours), int(max_wall_candidates), rolling_model == "C",
+                                    full=self.force_mode == "gather", per_slot=self.per_slot_lists,
+                                    ordered=self.cell_order)
+        # host views of the flag and the motion record (zero-copy on the CPU, pinned copies on CUDA)
+        monitored = (self.rebuild_flag, self.max_displacement_sq, self.max_speed_sq)
+        if self.device.is_cuda:
+            self._monitor_host = [wp.zeros(1, dtype=a.dtype, device="cpu", pinned=True) for a in monitored]
+        else:
+            self._monitor_host = list(monitored)
+        self._monitor_views = [a.numpy() for a in self._monitor_host]
+        self._threshold_key = None
+        self._speed = 0.0
+        self._speed_known = False
+        self.batches = 0
         v0 = float(np.linalg.norm(model.initial.velocities, axis=1).max()) if len(radii) else 0.0
         lo, hi = model.domain
         drop = math.sqrt(2.0 * float(np.linalg.norm(model.gravity)) * float(np.max(hi - lo)))
         self.speed_limit = float(speed_limit) if speed_limit else 10.0 * (v0 + drop) + 10.0
+        if gather_bonds and self.state.n_bonds_used:
+            self._update_bond_lists()
         if not _restoring:
             self._rebuild()
 
-    # ------------------------------------------------------------------ bond settings
+    # ------------------------------------------------------------------ settings
     @property
     def bond_damping_ratio(self) -> float:
         """Viscous damping of each parallel-bond spring, fraction of critical (0 = off)."""
@@ -202,7 +266,7 @@ class Simulation:
             raise DemcalError(f"must lie in [0, 1], got {value}; 0 switches bond damping off",
                               field="bond_damping_ratio")
         self._bond_damping_ratio = r
-        self._graph = None  # a captured CUDA graph holds the old value
+        self._invalidate_launches()  # the kernels hold the old value (and its specialisation)
 
     @property
     def bond_local_damping(self) -> float:
@@ -216,7 +280,12 @@ class Simulation:
             raise DemcalError(f"must lie in [0, 1), got {value}; 0 switches local damping off, 0.7 is usual",
                               field="bond_local_damping")
         self._bond_local_damping = a
-        self._graph = None
+        self._invalidate_launches()
+
+    def _invalidate_launches(self) -> None:
+        """Forget the recorded launches and captured graphs (sizes, buffers or settings changed)."""
+        self._launch_cache = {}
+        self._graphs = {}
 
     # ------------------------------------------------------------------ time step checks
     def _rayleigh_step(self, radii) -> float | None:
@@ -249,70 +318,140 @@ class Simulation:
         st = self.state
         if st.n_used == 0:
             return
+        sizes = (self.lists.max_nbr, self.lists.max_wall)
         self.lists.rebuild(self.model, st, st.n_used, self._skin(), self.max_radius, self.same_body_contacts,
                            self.wall_offset)
         wp.copy(self.reference_position, st.position)
         self._wall_offset_at_build = self._wall_offsets_host().copy()
         self.rebuild_flag.zero_()
-        self._graph = None
-        self._launches = None
-        self._threshold_walls = None
+        self.max_displacement_sq.zero_()
+        self._threshold_key = None
+        if sizes != (self.lists.max_nbr, self.lists.max_wall):
+            self._invalidate_launches()   # the lists grew: new buffers
 
     def _wall_offsets_host(self) -> np.ndarray:
         return self._wall_base + self._wall_vel * (self._wall_steps[:, None] * np.float32(self.dt))
 
-    def _update_threshold(self, steps_ahead: int) -> None:
-        if self._threshold_walls == "static":
-            return
+    def _batch_allowance(self, k: int) -> float:
+        """How far a sphere may move in k steps: (factor x the largest measured speed, or a moving
+        wall's) k dt + g (k dt)^2 / 2."""
+        v = BATCH_SPEED_FACTOR * max(self._speed, float(np.max(np.linalg.norm(self._wall_vel, axis=1))))
+        t = k * self.dt
+        return v * t + 0.5 * float(np.linalg.norm(self.model.gravity)) * t * t
+
+    def _batch_length(self, remaining: int) -> int:
+        """Steps in the next batch: 1 without batching; else the longest power of two (<= graph_steps,
+        <= remaining) whose motion fits the batch's share of the skin."""
+        if not self.batched:
+            return 1
+        k = self.graph_steps
+        if not self.fixed_batch:
+            if not self._speed_known:
+                k = 1  # measure the speed first
+            else:
+                budget = BATCH_SKIN_SHARE * self._skin()
+                while k > 1 and self._batch_allowance(k) > budget:
+                    k //= 2
+        while k > max(remaining, 1):
+            k //= 2
+        return max(k, 1)
+
+    def _update_threshold(self, k: int) -> None:
+        """Rebuild threshold for the next k steps: a sphere flags a rebuild past it, and the list is
+        still valid after k more steps of motion (pairs: 2 x displacement <= skin; walls:
+        displacement + wall motion <= skin)."""
         moving = bool(np.any(self._wall_vel != 0.0))
+        # static walls and a check after every step: the threshold is the same for any k
+        key = (k, self._speed) if self.batched else "checked every step"
+        if not moving and self._threshold_key == key:
+            return
         skin = self._skin()
         wall_move = float(np.max(np.linalg.norm(self._wall_offsets_host() - self._wall_offset_at_build, axis=1)))
-        wall_ahead = float(np.max(np.linalg.norm(self._wall_vel, axis=1))) * self.dt * (steps_ahead + 1)
-        thr = min(0.5 * skin, skin - wall_move - wall_ahead)
-        if self._use_graph:
-            thr *= 0.5  # checked once per graph launch: keep a margin for the steps in between
+        wall_ahead = float(np.max(np.linalg.norm(self._wall_vel, axis=1))) * self.dt * (k + 1)
+        allowance = self._batch_allowance(k) if self.batched else 0.0
+        thr = min(0.5 * skin, skin - wall_move - wall_ahead) - allowance
         if thr <= 0.0:
             self._rebuild()
-            thr = min(0.5 * skin, skin - wall_ahead)
-        self.threshold_sq.fill_(float(thr * thr))
-        self._threshold_walls = "moving" if moving else "static"
+            thr = min(0.5 * skin, skin - wall_ahead) - allowance
+        self.threshold_sq.fill_(float(max(thr, 0.0) ** 2))
+        self._threshold_key = key
 
     # ------------------------------------------------------------------ one step
-    def _record_launches(self) -> list:
-        """Pack the kernel arguments once; replaying a recorded launch skips Python argument packing."""
-        m, st, L = self.model, self.state, self.lists
-        n = st.n_used
-        p, w = L.pair, L.wall
-        lo, hi = m.domain
-        rec = dict(device=self.device, record_cmd=True)
-        clear = wp.launch(contact.clear_forces, dim=n, inputs=[st.force, st.torque, self.rolling_torque,
-                                                               self.wall_force, m.n_walls], **rec)
-        forces = wp.launch(contact.contact_forces, dim=n, inputs=[
-            st.position, st.velocity, st.angular_velocity, st.radius, st.mass, st.inv_mass, st.inv_inertia, st.material,
-            st.active, p["count"], p["j"], L.max_nbr, p["shear"], p["roll"],
-            w["count"], w["tri"], L.max_wall, w["shear"], w["roll"], w["flag"],
-            m.wall_vertices, m.wall_faces, m.wall_face_wall, m.wall_face_edges, m.wall_edge_start,
-            m.wall_edge_faces, m.wall_vertex_start, m.wall_vertex_faces, m.wall_material,
-            self.wall_offset, self.wall_velocity,
-            m.pair_youngs, m.pair_shear, m.pair_damping, m.pair_damping_tangential, m.pair_friction, m.pair_rolling,
-            m.n_materials,
-            float(self.dt), _ROLLING[self.rolling_model], self.rolling_damping_ratio, int(self.rolling_reversal_cap),
-            int(self.track_energy),
-            st.force, st.torque, self.rolling_torque, self.wall_force, self.energy, self.max_overlap_ratio], **rec)
-        integ = wp.launch(contact.integrate, dim=n, inputs=[
-            st.position, st.velocity, st.angular_velocity, st.force, st.torque, self.rolling_torque,
-            st.inv_mass, st.inv_inertia, st.active, self.reference_position, wp.vec3(*m.gravity),
-            float(self.dt), wp.vec3(*lo), wp.vec3(*hi), self.threshold_sq, int(self.track_energy),
-            self.rebuild_flag, self.removed_count, self.energy, int(st.kinematics64), st.position64, st.velocity64,
-            st.angular_velocity64], **rec)
-        walls = None
-        if m.n_walls:
-            walls = wp.launch(contact.advance_walls, dim=m.n_walls, inputs=[
-                self.wall_base, self.wall_velocity, self.wall_steps, float(self.dt), self.wall_offset], **rec)
-        return [clear, forces, integ, walls]
+    def _kernel_config(self) -> dict:
+        m, gather = self.model, self.force_mode == "gather"
+        return dict(rolling=contact.ROLLING_MODELS[self.rolling_model], track_energy=self.track_energy,
+                    gather=gather, kinematics64=bool(self.state.kinematics64), wall_totals=self.track_wall_forces,
+                    rolling_cap=self.rolling_reversal_cap, ordered=self.cell_order,
+                    bonds=m.bond_capacity > 0 and self.state.n_bonds_used > 0)
 
-    def _replay_launches(self) -> list:
-        return [None if cmd is None else _ReplayLaunch(cmd) for cmd in self._record_launches()]
+    def _launch_dims(self, n: int) -> dict:
+        """Launch options: on CUDA a block size that spreads a small system over every SM."""
+        rec = dict(device=self.device, record_cmd=True)
+        if self.device.is_cuda:
+            bd = self.block_dim
+            if bd is None:
+                per_sm = max(1, n // (2 * max(self.device.sm_count, 1)))
+                bd = max(32, min(256, 1 << max(per_sm - 1, 1).bit_length()))
+            rec["block_dim"] = int(bd)
+        return rec
+
+    def _record_launches(self, cur: int) -> list:
+        """The kernels of one step with their arguments packed (list buffer ``cur``)."""
+        m, st, L = self.model, self.state, self.lists
+        cfg = self._kernel_config()
+        n = st.n_used
+        p, w, order = L.pairs[cur], L.walls[cur], L.orders[cur]
+        lo, hi = m.domain
+        rec = self._launch_dims(n)
+        out = []
+        if not cfg["gather"]:
+            out.append(wp.launch(contact.clear_forces, dim=n, inputs=[
+                st.force, st.torque, self.rolling_torque, self.wall_force,
+                m.n_walls if self.track_wall_forces else 0], **rec))
+        elif self.track_wall_forces:
+            out.append(wp.launch(contact.clear_forces, dim=1, inputs=[
+                st.force, st.torque, self.rolling_torque, self.wall_force, m.n_walls], **rec))
+        kernel = contact.contact_kernel(cfg["rolling"], cfg["track_energy"], cfg["gather"], cfg["kinematics64"],
+                                        cfg["wall_totals"], cfg["rolling_cap"], cfg["ordered"])
+        prs, pss = L.strides(L.max_nbr)
+        wrs, wss = L.strides(L.max_wall)
+        out.append(wp.launch(kernel, dim=n, inputs=[
+            order, st.position, st.velocity, st.angular_velocity, st.radius, st.mass, st.inv_mass, st.inv_inertia,
+            st.material, st.active, st.position64, st.velocity64, st.angular_velocity64,
+            p["count"], p["j"], prs, pss, p["shear"], p["roll"],
+            w["count"], w["tri"], wrs, wss, w["shear"], w["roll"], w["flag"],
+            m.wall_vertices, m.wall_faces, m.wall_face_wall, m.wall_face_edges, m.wall_edge_start,
+            m.wall_edge_faces, m.wall_vertex_start, m.wall_vertex_faces, m.wall_coplanar_start,
+            m.wall_coplanar_faces, m.wall_material, self.wall_offset, self.wall_velocity,
+            m.pair_youngs, m.pair_shear, m.pair_damping, m.pair_damping_tangential, m.pair_friction, m.pair_rolling,
+            m.n_materials, float(self.dt), self.rolling_damping_ratio,
+            st.force, st.torque, self.rolling_torque, self.wall_force, self.energy, self.max_overlap_ratio], **rec))
+        gather_bonds = cfg["bonds"] and cfg["gather"]
+        if cfg["bonds"]:
+            bk = _bonds.bond_kernel(cfg["kinematics64"], self.bond_damping_ratio > 0.0, gather_bonds)
+            out.append(wp.launch(bk, dim=int(st.n_bonds_used), inputs=_bonds.bond_kernel_inputs(
+                self, (self.bond_force, self.bond_torque_i, self.bond_torque_j)), **self._launch_dims(st.n_bonds_used)))
+        ik = contact.integrate_kernel(cfg["rolling"] == contact.ROLLING_TYPE_A, cfg["track_energy"],
+                                      cfg["kinematics64"], self.bond_local_damping > 0.0, gather_bonds)
+        out.append(wp.launch(ik, dim=n, inputs=[
+            st.position, st.velocity, st.angular_velocity, st.force, st.torque, self.rolling_torque, st.mass,
+            st.inv_mass, st.inv_inertia, st.body, st.active, self.reference_position, wp.vec3(*m.gravity),
+            float(self.dt), wp.vec3(*lo), wp.vec3(*hi), self.threshold_sq, self.rebuild_flag, self.removed_count,
+            self.energy, self.max_displacement_sq, self.max_speed_sq, st.position64, st.velocity64, st.angular_velocity64, self.bond_start,
+            self.bond_entries, self.bond_force, self.bond_torque_i, self.bond_torque_j,
+            self.bond_local_damping], **rec))
+        if m.n_walls:
+            out.append(wp.launch(contact.advance_walls, dim=m.n_walls, inputs=[
+                self.wall_base, self.wall_velocity, self.wall_steps, float(self.dt), self.wall_offset], **rec))
+        return out
+
+    def _launches(self) -> list:
+        """The step's launches for the current list buffer (recorded once per buffer)."""
+        cur = self.lists.cur
+        out = self._launch_cache.get(cur)
+        if out is None:
+            out = self._launch_cache[cur] = [_ReplayLaunch(cmd) for cmd in self._record_launches(cur)]
+        return out
 
     def _substep(self) -> None:
         if self.state.n_used == 0:
@@ -320,43 +459,101 @@ class Simulation:
                 wp.launch(contact.advance_walls, dim=self.model.n_walls, device=self.device, inputs=[
                     self.wall_base, self.wall_velocity, self.wall_steps, float(self.dt), self.wall_offset])
             return
-        if self._launches is None:
-            self._launches = self._replay_launches()
-        clear, forces, integ, walls = self._launches
-        clear.launch()
-        forces.launch()
-        if self.model.bond_capacity > 0 and _bonds is not None:
-            _bonds.accumulate_bond_forces(self)   # adds into force/torque arrays
-        integ.launch()
-        if walls is not None:
-            walls.launch()
+        for cmd in self._launches():
+            cmd.launch()
+
+    def _advance(self, k: int) -> None:
+        """k steps without host checks: a CUDA graph (captured once per batch length and list buffer)
+        or the kernels launched k times."""
+        if self.device.is_cuda and self.use_cuda_graph and self.state.n_used > 0:
+            key = (k, self.lists.cur)
+            graph = self._graphs.get(key)
+            if graph is None:
+                self._launches()   # kernels loaded and arguments packed before the capture
+                with wp.ScopedCapture(device=self.device) as capture:
+                    for _ in range(k):
+                        self._substep()
+                graph = self._graphs[key] = capture.graph
+            wp.capture_launch(graph)
+            return
+        for _ in range(k):
+            self._substep()
+
+    def _read_monitor(self) -> tuple[int, float, float]:
+        """(rebuild flag, largest displacement since the build, largest speed since the last check)."""
+        if self.device.is_cuda:   # through pinned host buffers: one synchronisation per batch
+            for host, dev in zip(self._monitor_host, (self.rebuild_flag, self.max_displacement_sq, self.max_speed_sq)):
+                wp.copy(host, dev)
+            wp.synchronize_device(self.device)
+        flag, disp, speed = (v[0] for v in self._monitor_views)
+        return int(flag), math.sqrt(max(float(disp), 0.0)), math.sqrt(max(float(speed), 0.0))
+
+    def _check_overrun(self, k: int, displacement: float) -> None:
+        """A batch must not carry a sphere past the skin's safe share: else contacts may have been missed."""
+        skin = self._skin()
+        wall_move = float(np.max(np.linalg.norm(self._wall_offsets_host() - self._wall_offset_at_build, axis=1)))
+        limit = min(0.5 * skin, skin - wall_move)
+        if displacement > limit:
+            raise DemcalError(
+                f"at t = {self.time:.6g} s a sphere moved {displacement * 1e3:.3g} mm from its position at the last "
+                f"neighbour build within a batch of {k} steps, more than the skin allows ({limit * 1e3:.3g} mm): "
+                "contacts may have been missed; lower graph_steps (or fixed_batch=False) or raise the skin",
+                field="graph_steps")
+
+    def _steps_checked(self, m: int) -> int:
+        """Up to m steps, the rebuild flag read after each (zero-copy on the CPU): the number done."""
+        launches = self._launches()
+        flag = self._monitor_views[0]
+        done = 0
+        while done < m:
+            for cmd in launches:
+                cmd.launch()
+            done += 1
+            if flag[0] != 0:
+                break
+        return done
+
+    def _steps_per_check_run(self, remaining: int) -> int:
+        """Steps the per-step mode runs under one threshold: up to the next stability check, and few
+        enough that a moving wall uses at most an eighth of the skin meanwhile."""
+        m = min(remaining, self.check_every - self.step_count % self.check_every)
+        v_wall = float(np.max(np.linalg.norm(self._wall_vel, axis=1)))
+        if v_wall > 0.0:
+            m = min(m, max(1, int(0.125 * self._skin() / (v_wall * self.dt))))
+        return max(m, 1)
 
     def step(self, n_steps: int = 1) -> None:
         """Advance n_steps time steps."""
         t0 = _time.perf_counter()
         remaining = int(n_steps)
         while remaining > 0:
-            if self._use_graph and remaining >= self._graph_steps:
-                self._update_threshold(self._graph_steps)
-                if self._graph is None:
-                    # kernels loaded and arguments packed before the capture (no loading inside it)
-                    if self._launches is None:
-                        self._launches = self._replay_launches()
-                    with wp.ScopedCapture(device=self.device) as capture:
-                        for _ in range(self._graph_steps):
-                            self._substep()
-                    self._graph = capture.graph
-                wp.capture_launch(self._graph)
-                k = self._graph_steps
-            else:
-                self._update_threshold(1)
-                self._substep()
+            flag = 0
+            if self.state.n_used == 0:
                 k = 1
+                self._substep()
+            elif self.batched:
+                k = self._batch_length(remaining)
+                self._update_threshold(k)
+                self._advance(k)
+            elif self.device.is_cpu:
+                m = self._steps_per_check_run(remaining)
+                self._update_threshold(m)
+                k = self._steps_checked(m)
+            else:
+                k = 1
+                self._update_threshold(k)
+                self._advance(k)
             remaining -= k
             self.step_count += k
             self.time = self.step_count * self.dt
             self._wall_steps += k
-            flag = self._flag_host[0] if self._flag_host is not None else self.rebuild_flag.numpy()[0]
+            self.batches += 1
+            if self.state.n_used:
+                flag, displacement, speed = self._read_monitor()
+                if self.batched:
+                    self._check_overrun(k, displacement)
+                    self._speed, self._speed_known = speed, True
+                    self.max_speed_sq.zero_()
             if flag != 0:
                 self._rebuild()
             if self.step_count % self.check_every < k:
@@ -393,6 +590,8 @@ class Simulation:
         # whole steps covering the duration (a duration shorter than one step still takes one)
         n_total = int(math.ceil(duration / self.dt - 1e-6)) if duration > 0 else 0
         chunk = int(check_every) if check_every else max(1, min(2000, n_total // 100 or 1))
+        if self.batched:   # whole batches: a multiple of the longest one
+            chunk = -(-chunk // self.graph_steps) * self.graph_steps
         end_time = self.time + n_total * self.dt
         t_start, done = _time.perf_counter(), 0
         while done < n_total:
@@ -438,8 +637,21 @@ class Simulation:
                            np.tile(bond_param_row(bond_params), (len(pairs), 1)))
         v = float(np.linalg.norm(blk.velocities, axis=1).max())
         self.speed_limit = max(self.speed_limit, 10.0 * v + 10.0)
+        self._invalidate_launches()   # new sizes
+        if self.force_mode == "gather" and st.n_bonds_used:
+            self._update_bond_lists()
+        self._speed_known = False     # measure the new spheres' speed before a long batch
         self._rebuild()
         return idx
+
+    def _update_bond_lists(self) -> None:
+        """Each sphere's bond list (gather): the integrator sums its bond forces in this order."""
+        st = self.state
+        start, entries = _bonds.bond_lists(st.bond_pairs.numpy()[: st.n_bonds_used], self.model.capacity)
+        self.bond_start.assign(start)
+        buf = np.zeros(len(self.bond_entries), dtype=np.int32)
+        buf[: len(entries)] = entries
+        self.bond_entries.assign(buf)
 
     # ------------------------------------------------------------------ walls
     def set_wall_velocity(self, name: str, velocity) -> None:
@@ -455,7 +667,7 @@ class Simulation:
         self.wall_offset.assign(self._wall_base.astype(np.float32))
         v = float(np.linalg.norm(vel))
         self.speed_limit = max(self.speed_limit, 10.0 * v + 10.0)
-        self._threshold_walls = None
+        self._threshold_key = None
 
     def wall_offset_of(self, name: str) -> np.ndarray:
         return self._wall_offsets_host()[self.model.wall_index(name)].copy()
@@ -466,7 +678,11 @@ class Simulation:
         return self.model.walls[w].vertices + self._wall_offsets_host()[w]
 
     def wall_force_on(self, name: str) -> np.ndarray:
-        """Force (N) the spheres exerted on a wall during the last step."""
+        """Force (N) the spheres exerted on a wall during the last step (needs track_wall_forces=True)."""
+        if not self.track_wall_forces:
+            raise DemcalError("wall forces are not summed in this simulation; create it with "
+                              "Simulation(..., track_wall_forces=True)", field="track_wall_forces")
+        return self.wall_force.numpy()[self.model.wall_index(name)].astype(np.float64)
         return self.wall_force.numpy()[self.model.wall_index(name)].astype(np.float64)
 
     # ------------------------------------------------------------------ read-out
@@ -562,9 +778,7 @@ class Simulation:
             out.update(elastic=0.0, dissipated_normal_damping=0.0, dissipated_tangential=0.0,
                        dissipated_rolling=0.0)
         # elastic energy of the intact parallel bonds (demcal.dem.bonds), 0 without bonds
-        out["bond_elastic"] = (float(_bonds.bond_elastic_energy(self))
-                               if _bonds is not None and hasattr(_bonds, "bond_elastic_energy")
-                               and self.state.n_bonds_used else 0.0)
+        out["bond_elastic"] = float(_bonds.bond_elastic_energy(self)) if self.state.n_bonds_used else 0.0
         out["mechanical"] = (out["kinetic"] + out["rotational"] + out["gravitational"] + out["elastic"]
                              + out["bond_elastic"])
         out["total"] = (out["mechanical"] + out["dissipated_normal_damping"] + out["dissipated_tangential"]
@@ -573,28 +787,118 @@ class Simulation:
 
     def contact_count(self) -> int:
         """Number of sphere-sphere pairs currently overlapping."""
-        st, L = self.state, self.lists
+        st = self.state
         n = st.n_used
-        cnt = L.pair["count"].numpy()[:n]
-        js = L.pair["j"].numpy().reshape(-1, L.max_nbr)[:n]
+        ii, jj = self.lists.pairs_of_rows(n)
+        keep = ii < jj   # a full list holds each pair twice
+        ii, jj = ii[keep], jj[keep]
         pos = st.position.numpy()[:n].astype(np.float64)
         rad = st.radius.numpy()[:n].astype(np.float64)
-        mask = np.arange(L.max_nbr)[None, :] < cnt[:, None]
-        ii = np.repeat(np.arange(n)[:, None], L.max_nbr, axis=1)[mask]
-        jj = js[mask]
+        act = st.active.numpy()[:n] != 0
         d = np.linalg.norm(pos[ii] - pos[jj], axis=1)
-        return int((d < rad[ii] + rad[jj]).sum())
+        return int(((d < rad[ii] + rad[jj]) & act[ii] & act[jj]).sum())
 
     # ------------------------------------------------------------------ output
     def write_vtu(self, directory, index: int) -> list[str]:
+        """Write spheres and walls of this instant as VTU files (``vtu_series`` keeps the .pvd entries)."""
         from demcal.dem.output import write_vtu
         return write_vtu(self, directory, index)
 
+    # ------------------------------------------------------------------ checkpoints
+    SETTINGS = ("rolling_model", "rolling_damping_ratio", "rolling_reversal_cap", "same_body_contacts",
+                "track_energy", "max_rayleigh_fraction", "skin", "check_every", "speed_limit", "seed",
+                "bond_damping_ratio", "bond_local_damping", "force_mode", "batched", "graph_steps", "fixed_batch",
+                "use_cuda_graph", "cell_order", "per_slot_lists", "track_wall_forces", "block_dim")
+    _SIM_ARRAYS = ("rolling_torque", "energy", "reference_position", "rebuild_flag", "removed_count",
+                   "max_overlap_ratio", "threshold_sq", "wall_force", "wall_base", "wall_velocity", "wall_steps",
+                   "wall_offset", "max_displacement_sq", "max_speed_sq", "bond_start", "bond_entries")
+
+    def checkpoint(self) -> tuple[dict, dict[str, np.ndarray]]:
+        """Everything needed to continue bit for bit, as plain data: (meta: JSON-able dict of the model
+        description, settings and counters; arrays: name -> numpy array of the state, the lists with
+        their contact history and the wall motion). ``Simulation.from_checkpoint`` takes it back."""
+        m, st, L = self.model, self.state, self.lists
+        meta = {
+            "time": self.time, "step_count": self.step_count, "dt": self.dt, "gravity": list(m.gravity),
+            "capacity": m.capacity, "bond_capacity": m.bond_capacity, "n_used": st.n_used,
+            "n_bonds_used": st.n_bonds_used, "max_radius": self.max_radius, "rayleigh_step": self.rayleigh_step,
+            "max_nbr": L.max_nbr, "max_wall": L.max_wall, "list_cur": L.cur, "list_n_built": L.n_built,
+            "list_builds": L.builds, "speed": self._speed, "speed_known": self._speed_known,
+            "materials": [[x.name, x.density, x.shear_modulus, x.poisson_ratio] for x in m.materials],
+            "interactions": [[a, b, i.restitution, i.static_friction, i.rolling_friction]
+                             for (a, b), i in m.interactions.items()],
+            "walls": [[w.name, w.material] for w in m.walls],
+            "domain": [list(map(float, m.domain[0])), list(map(float, m.domain[1]))],
+            "settings": {k: getattr(self, k) for k in self.SETTINGS},
+        }
+        arrays = {f"state_{k}": getattr(st, k).numpy() for k in st.array_names()}
+        arrays.update({f"sim_{k}": getattr(self, k).numpy() for k in self._SIM_ARRAYS})
+        arrays.update({f"pair_{k}": v.numpy() for k, v in L.pair.items()})
+        arrays.update({f"wall_{k}": v.numpy() for k, v in L.wall.items()})
+        arrays["list_order"], arrays["list_rank"] = L.orders[L.cur].numpy(), L.ranks[L.cur].numpy()
+        for w, wall in enumerate(m.walls):
+            arrays[f"wallmesh_{w}_vertices"] = wall.vertices
+            arrays[f"wallmesh_{w}_faces"] = wall.faces
+        arrays["wall_base"], arrays["wall_vel"], arrays["wall_steps"] = self._wall_base, self._wall_vel, self._wall_steps
+        arrays["wall_offset_at_build"] = self._wall_offset_at_build
+        return meta, arrays
+
+    @classmethod
+    def from_checkpoint(cls, meta: dict, arrays, device: str | None = None) -> "Simulation":
+        """A simulation rebuilt from ``checkpoint()``'s data (on ``device``, default the CPU)."""
+        from demcal.dem.materials import Interaction, Material
+        from demcal.dem.state import ModelBuilder
+
+        b = ModelBuilder(gravity=meta["gravity"])
+        for name, rho, g, nu in meta["materials"]:
+            b.add_material(Material(name, rho, g, nu))
+        names = [x[0] for x in meta["materials"]]
+        for a, c, e, mu, mr in meta["interactions"]:
+            b.set_interaction(names[a], names[c], Interaction(e, mu, mr))
+        for w, (name, mat) in enumerate(meta["walls"]):
+            b.add_wall(name, arrays[f"wallmesh_{w}_vertices"], arrays[f"wallmesh_{w}_faces"], mat)
+        b.reserve(meta["capacity"])
+        b.reserve_bonds(meta["bond_capacity"])
+        b.set_domain(*meta["domain"])
+        model = b.finalize(device=device or "cpu")
+        settings = {k: v for k, v in meta["settings"].items() if k in cls.SETTINGS}
+        sim = cls(model, dt=meta["dt"], max_neighbours=meta["max_nbr"], max_wall_candidates=meta["max_wall"],
+                  _restoring=True, **settings)
+        st, L = sim.state, sim.lists
+        for k in st.array_names():
+            getattr(st, k).assign(arrays[f"state_{k}"])
+        st.n_used, st.n_bonds_used = meta["n_used"], meta["n_bonds_used"]
+        for k in cls._SIM_ARRAYS:
+            if f"sim_{k}" in arrays:   # (older checkpoints lack the newer ones: they start at zero)
+                getattr(sim, k).assign(arrays[f"sim_{k}"])
+        L.cur = meta["list_cur"]
+        for k, v in L.pair.items():
+            v.assign(arrays[f"pair_{k}"])
+        for k, v in L.wall.items():
+            v.assign(arrays[f"wall_{k}"])
+        if "list_order" in arrays:
+            L.orders[L.cur].assign(arrays["list_order"])
+            L.ranks[L.cur].assign(arrays["list_rank"])
+        L.n_built = meta.get("list_n_built", meta["n_used"])
+        L.builds = meta.get("list_builds", 0)
+        sim._wall_base = np.array(arrays["wall_base"])
+        sim._wall_vel = np.array(arrays["wall_vel"])
+        sim._wall_steps = np.array(arrays["wall_steps"])
+        sim._wall_offset_at_build = np.array(arrays["wall_offset_at_build"])
+        sim._speed, sim._speed_known = meta.get("speed", 0.0), meta.get("speed_known", False)
+        sim.time, sim.step_count = meta["time"], meta["step_count"]
+        sim.max_radius, sim.rayleigh_step = meta["max_radius"], meta["rayleigh_step"]
+        wp.synchronize_device(model.device)
+        return sim
+
     def save_checkpoint(self, path) -> None:
-        from demcal.dem.output import save_checkpoint
-        save_checkpoint(self, path)
+        """Write ``checkpoint()`` to an .npz file."""
+        from demcal.dem.output import write_checkpoint
+        write_checkpoint(path, *self.checkpoint())
 
     @classmethod
     def load_checkpoint(cls, path, device: str | None = None) -> "Simulation":
-        from demcal.dem.output import load_checkpoint
-        return load_checkpoint(path, device)
+        """A simulation continued from an .npz checkpoint written by ``save_checkpoint``."""
+        from demcal.dem.output import read_checkpoint
+        meta, arrays = read_checkpoint(path)
+        return cls.from_checkpoint(meta, arrays, device)

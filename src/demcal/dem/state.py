@@ -38,7 +38,7 @@ after the force reset and the contact forces, before integration; it may READ ``
 ``velocity``, ``angular_velocity``, ``radius``, ``active`` and ``sim.dt``, and READ/WRITE:
 
 ============================  ===================  ==========================================
-``bond_pairs``                wp.int32, (B, 2)     global sphere indices i, j
+``bond_pairs``                wp.vec2i, (B,)       global sphere indices i, j
 ``bond_active``               wp.int32, (B,)       1 intact, 0 broken or unused
 ``bond_normal_force``         wp.vec3              accumulated normal force on i, N
 ``bond_shear_force``          wp.vec3              accumulated shear force on i, N
@@ -318,6 +318,8 @@ class Model:
         self.wall_edge_faces = i32(topo.edge_faces if len(topo.edge_faces) else [0])
         self.wall_vertex_start = i32(topo.vertex_face_start if len(topo.vertex_face_start) else [0])
         self.wall_vertex_faces = i32(topo.vertex_faces if len(topo.vertex_faces) else [0])
+        self.wall_coplanar_start = i32(topo.coplanar_start)
+        self.wall_coplanar_faces = i32(topo.coplanar_faces if len(topo.coplanar_faces) else [0])
         # one BVH mesh per wall, in the wall's own (rest) frame; faces local to the wall
         self.wall_meshes = []
         for w in range(self.n_walls):
@@ -406,7 +408,7 @@ class State:
         st = cls(position=z3(cap), velocity=z3(cap), angular_velocity=z3(cap), force=z3(cap), torque=z3(cap),
                  radius=zf(cap), mass=zf(cap), inv_mass=zf(cap), inv_inertia=zf(cap), material=zi(cap),
                  body=wp.full(cap, -1, dtype=wp.int32, device=d), active=zi(cap),
-                 bond_pairs=wp.zeros((bcap, 2), dtype=wp.int32, device=d), bond_active=zi(bcap),
+                 bond_pairs=wp.zeros(bcap, dtype=wp.vec2i, device=d), bond_active=zi(bcap),
                  bond_normal_force=z3(bcap), bond_shear_force=z3(bcap), bond_twist_moment=z3(bcap),
                  bond_bend_moment=z3(bcap), bond_normal_stiffness=zf(bcap), bond_shear_stiffness=zf(bcap),
                  bond_critical_normal_stress=zf(bcap), bond_critical_shear_stress=zf(bcap),

@@ -151,6 +151,8 @@ class WallTopology:
     vertex_faces: np.ndarray    # faces sharing each vertex
     wall_face_start: np.ndarray  # (W+1,) first global face of each wall
     wall_vertex_start: np.ndarray  # (W+1,)
+    coplanar_start: np.ndarray  # (F+1,) CSR into coplanar_faces
+    coplanar_faces: np.ndarray  # edge-neighbours of each face whose normals are within ~20 degrees
 
 
 def _csr(keys: np.ndarray, values: np.ndarray, n_keys: int) -> tuple[np.ndarray, np.ndarray]:
@@ -192,8 +194,42 @@ def build_topology(walls: list[WallMesh]) -> WallTopology:
     face_ids3 = np.repeat(np.arange(nf), 3)
     edge_start, edge_faces = _csr(e_inv, face_ids3, len(uniq_e))
     vert_start, vert_faces = _csr(F.reshape(-1), face_ids3, len(V))
+    cop_start, cop_faces = _coplanar_neighbours(V, F, face_edges, edge_start, edge_faces)
     return WallTopology(V, F.astype(np.int32), FW, face_edges, edge_start, edge_faces, vert_start, vert_faces,
-                        np.array(wall_face_start, dtype=np.int32), np.array(wall_vertex_start, dtype=np.int32))
+                        np.array(wall_face_start, dtype=np.int32), np.array(wall_vertex_start, dtype=np.int32),
+                        cop_start, cop_faces)
+
+
+# two facets count as nearly coplanar when their normals are within ~20 degrees (|cos| > 0.94)
+COPLANAR_COSINE = 0.94
+
+
+def _coplanar_neighbours(V, F, face_edges, edge_start, edge_faces) -> tuple[np.ndarray, np.ndarray]:
+    """For each face, its edge-neighbours that are nearly coplanar (the candidates for a double face
+    contact near a shared edge); normals in float32 as the kernels see the mesh."""
+    nf = len(F)
+    if nf == 0:
+        return np.zeros(1, dtype=np.int32), np.zeros(0, dtype=np.int32)
+    v = V.astype(np.float32)
+    nrm = np.cross(v[F[:, 1]] - v[F[:, 0]], v[F[:, 2]] - v[F[:, 0]])
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    # every ordered pair of faces sharing an edge: entry k of an edge with L faces pairs with entry k + o (mod L)
+    counts = np.diff(edge_start)
+    edge_of = np.repeat(np.arange(len(counts)), counts)
+    pos = np.arange(len(edge_faces)) - edge_start[edge_of]
+    size = counts[edge_of]
+    t_all, a_all = [np.zeros(0, dtype=np.int64)], [np.zeros(0, dtype=np.int64)]
+    for o in range(1, int(size.max()) if len(size) else 1):
+        k = np.nonzero(size > o)[0]
+        partner = edge_start[edge_of[k]] + (pos[k] + o) % size[k]
+        t_all.append(edge_faces[k].astype(np.int64))
+        a_all.append(edge_faces[partner].astype(np.int64))
+    t, a = np.concatenate(t_all), np.concatenate(a_all)
+    keep = (t != a) & (np.abs(np.einsum("ij,ij->i", nrm[t], nrm[a])) > COPLANAR_COSINE)
+    pairs = np.unique(np.column_stack([t[keep], a[keep]]), axis=0) if np.any(keep) else np.zeros((0, 2), np.int64)
+    start = np.zeros(nf + 1, dtype=np.int32)
+    start[1:] = np.cumsum(np.bincount(pairs[:, 0], minlength=nf))
+    return start, pairs[:, 1].astype(np.int32)
 
 
 # ---------------------------------------------------------------------------------------------
