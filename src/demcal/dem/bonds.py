@@ -155,8 +155,9 @@ def bond_kernel(kinematics64: bool, damping: bool, gather: bool):
             uj = wp.vec3d(velocity[j])
             wi64 = wp.vec3d(angular_velocity[i])
             wj64 = wp.vec3d(angular_velocity[j])
-        # geometry in float32 (n, the contact points), the relative velocity in float64: with
-        # c_j = c_i - d exactly, a rigid motion (u_i - u_j = w x (x_i - x_j)) gives v_rel = 0 to float64
+        # geometry in float32 (n, the contact points), the relative velocity
+        # v_rel = (u_i + w_i x c_i) - (u_j + w_j x c_j) with c_j = c_i - d: (u_i - u_j) + w_j x d + w_rel x c_i,
+        # its rigid part in float64 (a rigid motion gives u_i - u_j = -w x d: zero to float64 rounding)
         d64 = xj - xi
         d = wp.vec3(d64)
         dist = wp.length(d)
@@ -167,11 +168,10 @@ def bond_kernel(kinematics64: bool, damping: bool, gather: bool):
         rj = radius[j]
         # contact point on the line of centres, midway through the gap/overlap
         ci = n * (ri + wp.float32(0.5) * (dist - ri - rj))
-        ci64 = wp.vec3d(ci)
-        cj64 = ci64 - d64
-        cj = wp.vec3(cj64)
-        v_rel = wp.vec3((ui + wp.cross(wi64, ci64)) - (uj + wp.cross(wj64, cj64)))
-        w_rel = wp.vec3(wi64 - wj64)
+        cj = ci - d
+        w_rel64 = wi64 - wj64
+        w_rel = wp.vec3(w_rel64)
+        v_rel = wp.vec3((ui - uj) + wp.cross(wj64, d64)) + wp.cross(w_rel, ci)
         vn_s = wp.dot(v_rel, n)
         vt = v_rel - n * vn_s
         wn_s = wp.dot(w_rel, n)
@@ -186,7 +186,7 @@ def bond_kernel(kinematics64: bool, damping: bool, gather: bool):
         st = bond_shear_stiffness[b]
 
         # carry the stored force/moments with the bond (objectivity), mean spin about n
-        phi = wp.dot(wp.float32(0.5) * (wp.vec3(wi64) + wp.vec3(wj64)), n) * dt
+        phi = wp.float32(0.5) * wp.dot(wp.vec3(wi64 + wj64), n) * dt
         c, s = cos_sin(phi)
         fn_s = _carry_normal(bond_normal_force[b], n)
         ft = _carry_tangential(bond_shear_force[b], n, c, s)

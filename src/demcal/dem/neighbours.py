@@ -6,8 +6,9 @@ search visits the 27 surrounding cells in one tight loop (measured ~10% faster t
 ``hash_grid_query`` for a whole rebuild on the CPU; it also needs no CUDA-specific grid).
 
 The lists hold every sphere pair (and sphere-triangle pair) closer than the contact distance
-plus ``skin``: a half list (each pair once, in the lower index's row) for the scatter contact
-kernel, or a full list (each pair in both rows) for the gather kernel. Row ``r`` belongs to sphere
+plus ``skin``: a half list (each pair once, found from the cell of one of the two spheres
+through the 13 cells ahead of it and its own: half the search of 27 cells) for the scatter
+contact kernel, or a full list (each pair in both rows) for the gather kernel. Row ``r`` belongs to sphere
 ``order[r]``: the identity, or the cell order of the last build (a launch in cell order puts
 neighbouring spheres on neighbouring threads). Slot ``k`` of row ``r`` is at ``r * row_stride +
 k * slot_stride``: per sphere (``row_stride = max_nbr``, the CPU default: one sphere's partners
@@ -26,6 +27,7 @@ import math
 import numpy as np
 import warp as wp
 
+from demcal.dem.launch import replay
 from demcal.dem.walls import triangle_closest_feature
 
 # forward kernels only: no adjoint code to compile
@@ -147,31 +149,45 @@ def build_pair_list(
                 x += 1
                 if x == nx:
                     x = 0
-                for sidx in range(cell_start[cell], cell_end[cell]):
-                    j = sorted_index[sidx]
-                    # half list: each pair once, in the lower index's row; full list: in both rows
-                    if j == i or (full == 0 and j < i):
-                        continue
-                    if same_body_contacts == 0 and bi >= 0 and body[j] == bi:
-                        continue
-                    cut = ri + radius[j] + skin
-                    if wp.length_sq(p - position[j]) < cut * cut:
-                        if c < max_nbr:
-                            slot = base + c * slot_stride
-                            new_j[slot] = j
-                            s = wp.vec3(0.0)
-                            m = wp.vec3(0.0)
-                            # carry contact history keyed by the partner index
-                            for k in range(n_old):
-                                if old_j[old_base + k * slot_stride] == j:
-                                    s = old_shear[old_base + k * slot_stride]
-                                    if carry_roll != 0:
-                                        m = old_roll[old_base + k * slot_stride]
-                                    break
-                            new_shear[slot] = s
-                            if carry_roll != 0:
-                                new_roll[slot] = m
-                        c += 1
+                # full list: all 27 cells; half list: the own cell (partners j > i) and the 13 cells
+                # ahead of it (all partners), so each pair is found from one side only
+                ahead = dz > 1 or (dz == 1 and (dy > 1 or (dy == 1 and dx > 1)))
+                own = dz == 1 and dy == 1 and dx == 1
+                if full != 0 or ahead or own:
+                    for sidx in range(cell_start[cell], cell_end[cell]):
+                        j = sorted_index[sidx]
+                        if j == i or (full == 0 and own and j < i):
+                            continue
+                        if same_body_contacts == 0 and bi >= 0 and body[j] == bi:
+                            continue
+                        cut = ri + radius[j] + skin
+                        if wp.length_sq(p - position[j]) < cut * cut:
+                            if c < max_nbr:
+                                slot = base + c * slot_stride
+                                new_j[slot] = j
+                                s = wp.vec3(0.0)
+                                m = wp.vec3(0.0)
+                                # carry contact history keyed by the partner index: from this row, or
+                                # (half list) from the partner's row, seen from the other side
+                                found = int(0)
+                                for k in range(n_old):
+                                    if found == 0 and old_j[old_base + k * slot_stride] == j:
+                                        s = old_shear[old_base + k * slot_stride]
+                                        if carry_roll != 0:
+                                            m = old_roll[old_base + k * slot_stride]
+                                        found = 1
+                                if found == 0 and full == 0:
+                                    jbase, n_old_j = previous_row(j, ordered, old_rank, old_n, old_count, row_stride)
+                                    for k in range(n_old_j):
+                                        if found == 0 and old_j[jbase + k * slot_stride] == i:
+                                            s = -old_shear[jbase + k * slot_stride]
+                                            if carry_roll != 0:
+                                                m = -old_roll[jbase + k * slot_stride]
+                                            found = 1
+                                new_shear[slot] = s
+                                if carry_roll != 0:
+                                    new_roll[slot] = m
+                            c += 1
             yy += 1
             if yy == ny:
                 yy = 0
@@ -241,6 +257,12 @@ def build_wall_list(
 
 
 @wp.kernel(enable_backward=False)
+def copy_order(values: wp.array(dtype=wp.int32), order: wp.array(dtype=wp.int32)):
+    r = wp.tid()
+    order[r] = values[r]
+
+
+@wp.kernel(enable_backward=False)
 def invert_order(order: wp.array(dtype=wp.int32), rank: wp.array(dtype=wp.int32)):
     r = wp.tid()
     rank[order[r]] = r
@@ -275,6 +297,7 @@ class NeighbourLists:
         self.keys = wp.zeros(2 * capacity, dtype=wp.int32, device=device)      # radix sort needs 2n
         self.values = wp.zeros(2 * capacity, dtype=wp.int32, device=device)
         self.builds = 0
+        self._build_cache: dict = {}
 
     def strides(self, k: int) -> tuple[int, int]:
         """(row stride, slot stride) of a list with k slots per row."""
@@ -344,6 +367,7 @@ class NeighbourLists:
             self.cell_start = wp.zeros(n_cells, dtype=wp.int32, device=self.device)
             self.cell_end = wp.zeros(n_cells, dtype=wp.int32, device=self.device)
             self.grid_dims = dims
+            self._build_cache = {}
         return dims
 
     def _grow(self, which: str, needed: int) -> None:
@@ -368,51 +392,71 @@ class NeighbourLists:
             self.pairs = fresh
         else:
             self.walls = fresh
+        self._build_cache = {}
+
+    def _record_build(self, model, state, n_used: int, skin: float, max_radius: float, same_body_contacts: bool,
+                      wall_offset, dims) -> tuple[list, list]:
+        """The build's launches (before and after the radix sort) with their arguments packed."""
+        nx, ny, nz = dims
+        lower = wp.vec3(*np.asarray(model.domain[0], dtype=np.float32))
+        inv_cell = float(1.0 / (2.0 * max_radius + skin))
+        new = 1 - self.cur
+        rec = dict(device=self.device, record_cmd=True)
+        before = [wp.launch(assign_cells, dim=n_used, inputs=[
+            state.position, state.active, lower, inv_cell, nx, ny, nz, self.keys, self.values], **rec)]
+        after = [wp.launch(cell_bounds, dim=n_used, inputs=[
+            self.keys, n_used, nx * ny * nz, self.cell_start, self.cell_end], **rec)]
+        ordered = int(self.ordered)
+        if self.ordered:
+            after.append(wp.launch(copy_order, dim=n_used, inputs=[self.values, self.orders[new]], **rec))
+            after.append(wp.launch(invert_order, dim=n_used, inputs=[self.orders[new], self.ranks[new]], **rec))
+        rs, ss = self.strides(self.max_nbr)
+        old_p, new_p = self.pairs[self.cur], self.pairs[new]
+        after.append(wp.launch(build_pair_list, dim=n_used, inputs=[
+            self.cell_start, self.cell_end, self.values, lower, inv_cell, nx, ny, nz, state.position,
+            state.radius, state.active, state.body, int(same_body_contacts),
+            float(max_radius), float(skin), self.max_nbr, int(self.full), ordered, self.orders[new],
+            self.ranks[self.cur], self.n_built, rs, ss,
+            old_p["count"], old_p["j"], old_p["shear"], old_p["roll"], int(self.type_c),
+            new_p["count"], new_p["j"], new_p["shear"], new_p["roll"], self.overflow], **rec))
+        if model.n_walls:
+            old_w, new_w = self.walls[self.cur], self.walls[new]
+            rs, ss = self.strides(self.max_wall)
+            after.append(wp.launch(build_wall_list, dim=n_used, inputs=[
+                state.position, state.radius, state.active, model.wall_mesh_ids, model.wall_face_offset,
+                model.n_walls, wall_offset, model.wall_vertices, model.wall_faces, float(skin), self.max_wall,
+                ordered, self.orders[new], self.ranks[self.cur], self.n_built, rs, ss,
+                old_w["count"], old_w["tri"], old_w["shear"], old_w["roll"], old_w["flag"],
+                new_w["count"], new_w["tri"], new_w["shear"], new_w["roll"], new_w["flag"], self.overflow], **rec))
+        return replay(before), replay(after)
 
     def rebuild(self, model, state, n_used: int, skin: float, max_radius: float, same_body_contacts: bool,
                 wall_offset) -> None:
         """Rebuild both lists from the current positions, carrying contact history over."""
         if n_used == 0:
             return
-        lo, hi = model.domain
         cell = 2.0 * max_radius + skin
-        lower = wp.vec3(*np.asarray(lo, dtype=np.float32))
-        new = 1 - self.cur
         while True:
-            nx, ny, nz = self._cells(np.asarray(lo), np.asarray(hi), cell, n_used)
-            inv_cell = float(1.0 / cell)
+            dims = self._cells(np.asarray(model.domain[0]), np.asarray(model.domain[1]), cell, n_used)
+            # the launches of a build, recorded once per buffer, size and grid (builds are frequent)
+            key = (self.cur, dims, n_used, self.n_built, self.max_nbr, self.max_wall, skin, max_radius,
+                   bool(same_body_contacts), id(wall_offset))
+            launches = self._build_cache.get(key)
+            if launches is None:
+                if len(self._build_cache) > 8:
+                    self._build_cache.clear()
+                launches = self._build_cache[key] = self._record_build(
+                    model, state, n_used, skin, max_radius, same_body_contacts, wall_offset, dims)
+            before, after = launches
             # cell list: sort sphere indices by cell, then each cell's range in the sorted order
-            wp.launch(assign_cells, dim=n_used, device=self.device, inputs=[
-                state.position, state.active, lower, inv_cell, nx, ny, nz, self.keys, self.values])
+            for cmd in before:
+                cmd.launch()
             wp.utils.radix_sort_pairs(self.keys, self.values, n_used)
             self.cell_start.zero_()
             self.cell_end.zero_()
-            wp.launch(cell_bounds, dim=n_used, device=self.device, inputs=[
-                self.keys, n_used, nx * ny * nz, self.cell_start, self.cell_end])
-            if self.ordered:
-                # the new rows: spheres in cell order (removed ones last)
-                wp.copy(self.orders[new], self.values, count=n_used)
-                wp.launch(invert_order, dim=n_used, device=self.device, inputs=[self.orders[new], self.ranks[new]])
             self.overflow.zero_()
-            ordered = int(self.ordered)
-            rs, ss = self.strides(self.max_nbr)
-            old_p, new_p = self.pairs[self.cur], self.pairs[new]
-            wp.launch(build_pair_list, dim=n_used, device=self.device, inputs=[
-                self.cell_start, self.cell_end, self.values, lower, inv_cell, nx, ny, nz, state.position,
-                state.radius, state.active, state.body, int(same_body_contacts),
-                float(max_radius), float(skin), self.max_nbr, int(self.full), ordered, self.orders[new],
-                self.ranks[self.cur], self.n_built, rs, ss,
-                old_p["count"], old_p["j"], old_p["shear"], old_p["roll"], int(self.type_c),
-                new_p["count"], new_p["j"], new_p["shear"], new_p["roll"], self.overflow])
-            old_w, new_w = self.walls[self.cur], self.walls[new]
-            if model.n_walls:
-                rs, ss = self.strides(self.max_wall)
-                wp.launch(build_wall_list, dim=n_used, device=self.device, inputs=[
-                    state.position, state.radius, state.active, model.wall_mesh_ids, model.wall_face_offset,
-                    model.n_walls, wall_offset, model.wall_vertices, model.wall_faces, float(skin), self.max_wall,
-                    ordered, self.orders[new], self.ranks[self.cur], self.n_built, rs, ss,
-                    old_w["count"], old_w["tri"], old_w["shear"], old_w["roll"], old_w["flag"],
-                    new_w["count"], new_w["tri"], new_w["shear"], new_w["roll"], new_w["flag"], self.overflow])
+            for cmd in after:
+                cmd.launch()
             ov = self.overflow.numpy()
             if ov[0] > self.max_nbr:
                 self._grow("pair", int(ov[0]))
@@ -421,6 +465,6 @@ class NeighbourLists:
                 self._grow("wall", int(ov[1]))
                 continue
             break
-        self.cur = new
+        self.cur = 1 - self.cur
         self.n_built = n_used
         self.builds += 1

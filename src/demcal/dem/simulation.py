@@ -17,7 +17,6 @@ overran the skin anyway (contacts possibly missed) is reported as an error, neve
 
 from __future__ import annotations
 
-import ctypes
 import math
 import time as _time
 from dataclasses import dataclass
@@ -29,43 +28,10 @@ import warp as wp
 from demcal.dem import bonds as _bonds
 from demcal.dem import contact
 from demcal.dem.materials import BondParameters, rayleigh_time_step
+from demcal.dem.launch import ReplayLaunch
 from demcal.dem.neighbours import NeighbourLists
 from demcal.dem.state import Model, bond_param_row, sphere_block
 from demcal.errors import DemcalError
-
-
-class _ReplayLaunch:
-    """A recorded launch replayed with its packed arguments.
-
-    On the CPU, ``warp.Launch.launch`` still rebuilds the ctypes argument struct each call
-    (~50 us for the contact kernel); after the first launch the struct is built once and the
-    kernel entry point is called directly. Falls back to ``Launch.launch`` if Warp's internals differ.
-    """
-
-    def __init__(self, cmd):
-        self.cmd = cmd
-        self._fast = None
-        self._tried = not cmd.device.is_cpu
-
-    def launch(self) -> None:
-        if self._fast is not None:
-            self._fast(*self._refs)
-            return
-        self.cmd.launch()
-        if not self._tried:
-            self._tried = True
-            try:
-                params = self.cmd.params
-                key = (tuple(type(p) for p in params[1:]), False)
-                ArgsStruct, fields = self.cmd.kernel._invoke_cache[key]
-                args = ArgsStruct()
-                for i, field in enumerate(fields):
-                    setattr(args, field[0], params[1 + i])
-                self._args = args
-                self._refs = (ctypes.byref(params[0]), ctypes.byref(args))
-                self._fast = self.cmd.hooks.forward
-            except Exception:  # pragma: no cover - depends on the Warp version
-                self._fast = None
 
 
 FORCE_MODES = ("scatter", "gather")
@@ -450,7 +416,7 @@ class Simulation:
         cur = self.lists.cur
         out = self._launch_cache.get(cur)
         if out is None:
-            out = self._launch_cache[cur] = [_ReplayLaunch(cmd) for cmd in self._record_launches(cur)]
+            out = self._launch_cache[cur] = [ReplayLaunch(cmd) for cmd in self._record_launches(cur)]
         return out
 
     def _substep(self) -> None:
@@ -790,8 +756,9 @@ class Simulation:
         st = self.state
         n = st.n_used
         ii, jj = self.lists.pairs_of_rows(n)
-        keep = ii < jj   # a full list holds each pair twice
-        ii, jj = ii[keep], jj[keep]
+        if self.lists.full:   # a full list holds each pair twice
+            keep = ii < jj
+            ii, jj = ii[keep], jj[keep]
         pos = st.position.numpy()[:n].astype(np.float64)
         rad = st.radius.numpy()[:n].astype(np.float64)
         act = st.active.numpy()[:n] != 0
