@@ -41,7 +41,8 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import throughput  # noqa: E402  (the plain-sphere bed and materials)
 
 
-def build_leaf_bed(n_leaves: int, template_name: str, sphere_radius: float, device: str, seed: int = 10007):
+def build_leaf_bed(n_leaves: int, template_name: str, sphere_radius: float, device: str, seed: int = 10007,
+                   **sim_kw):
     from demcal.dem import Interaction, Material, ModelBuilder, Simulation
     from demcal.particles import load_builtin_template
 
@@ -67,7 +68,7 @@ def build_leaf_bed(n_leaves: int, template_name: str, sphere_radius: float, devi
     v, f = throughput.open_box_mesh(lower, upper)
     b.add_wall("box", v, f, "pvc")
     b.set_domain(lower - 4 * sphere_radius, upper + 4 * sphere_radius)
-    return Simulation(b.finalize(device=device), dt=throughput.DT, seed=0), leaf
+    return Simulation(b.finalize(device=device), dt=throughput.DT, seed=0, **sim_kw), leaf
 
 
 def timed(sim, steps: int, warmup: int) -> tuple[float, float]:
@@ -80,24 +81,8 @@ def timed(sim, steps: int, warmup: int) -> tuple[float, float]:
     return wall, sim.n_active * steps / wall
 
 
-def _hold_kernel():
-    import warp as wp
-
-    @wp.kernel
-    def hold(index: wp.array(dtype=wp.int32), gravity: wp.vec3, dt: float, velocity: wp.array(dtype=wp.vec3),
-             angular_velocity: wp.array(dtype=wp.vec3)):
-        k = wp.tid()
-        velocity[index[k]] = wp.vec3(0.0)  # zero inverse mass: the integrator keeps it at rest
-        angular_velocity[index[k]] = wp.vec3(0.0)
-
-    return hold
-
-
 def hang_sag(sphere_radius: float, dt: float, duration: float, template_name: str, device: str) -> dict:
     """Sag of a built-in template held at its stem under gravity (the docs' scaling check)."""
-    import warp as wp
-
-    import demcal.dem.bonds as bonds_module
     from demcal.dem import Interaction, Material, ModelBuilder, Simulation
     from demcal.particles import load_builtin_template
 
@@ -111,31 +96,16 @@ def hang_sag(sphere_radius: float, dt: float, duration: float, template_name: st
     b.add_bonds(leaf.bonds, leaf.bond_parameters())
     b.set_domain((-0.1, -0.1, 0.0), (0.1, 0.1, 0.2))
     # no contacts inside one leaf: the bond springs, not the Rayleigh step, limit dt
-    sim = Simulation(b.finalize(device=device), dt=dt, max_rayleigh_fraction=1.0)
-    bonds_module.set_local_damping(sim, 0.7)
+    sim = Simulation(b.finalize(device=device), dt=dt, max_rayleigh_fraction=1.0, bond_local_damping=0.7)
     st = sim.state
-    for arr in (st.inv_mass, st.inv_inertia):  # held stem: kinematic ...
+    for arr in (st.inv_mass, st.inv_inertia):  # held stem: kinematic at rest
         a = arr.numpy()
         a[stem] = 0.0
         arr.assign(a)
-    idx = wp.array(stem.astype(np.int32), dtype=wp.int32, device=sim.device)
-    _hold = _hold_kernel()
-    g = np.asarray(sim.model.gravity)
-    original = bonds_module.accumulate_bond_forces
-
-    def with_hold(s):  # ... held at rest right before each integration
-        original(s)
-        wp.launch(_hold, dim=len(stem), device=s.device,
-                  inputs=[idx, wp.vec3(*g), float(s.dt), s.state.velocity, s.state.angular_velocity])
-
-    bonds_module.accumulate_bond_forces = with_hold
-    try:
-        p0 = st.position.numpy().astype(np.float64).copy()
-        t0 = time.perf_counter()
-        sim.step(int(round(duration / dt)))
-        wall = time.perf_counter() - t0
-    finally:
-        bonds_module.accumulate_bond_forces = original
+    p0 = st.position.numpy().astype(np.float64).copy()
+    t0 = time.perf_counter()
+    sim.step(int(round(duration / dt)))
+    wall = time.perf_counter() - t0
     x = st.position.numpy().astype(np.float64)
     free = np.setdiff1d(np.arange(leaf.n_spheres), stem)
     dist = np.linalg.norm(p0[free] - p0[stem].mean(0), axis=1)

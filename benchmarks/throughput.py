@@ -137,7 +137,8 @@ def count_contacts(positions: np.ndarray, radius: float, lower: np.ndarray, uppe
             "contacts_per_particle": (2.0 * pairs.shape[0] + wall) / n}
 
 
-def build_simulation(bed: Bed, device: str):
+def build_simulation(bed: Bed, device: str, **sim_kw):
+    """The engine holding the bed (``sim_kw``: further Simulation options, e.g. use_cuda_graph)."""
     from demcal.dem import Interaction, Material, ModelBuilder, Simulation
 
     b = ModelBuilder(gravity=(0.0, 0.0, -GRAVITY))
@@ -150,7 +151,7 @@ def build_simulation(bed: Bed, device: str):
     b.add_wall("box", v, f, "pvc")
     margin = 4 * bed.radius
     b.set_domain(bed.box_lower - margin, bed.box_upper + margin)
-    return Simulation(b.finalize(device=device), dt=DT, seed=0)
+    return Simulation(b.finalize(device=device), dt=DT, seed=0, **sim_kw)
 
 
 def run_one(n: int, steps: int, warmup: int, device: str) -> dict:

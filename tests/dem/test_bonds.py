@@ -308,37 +308,11 @@ def test_rigidly_spinning_leaf_stores_no_bond_force():
 
 
 # ---------------------------------------------------------------------------------------------- a leaf is a leaf
-@wp.kernel
-def _hold_kernel(index: wp.array(dtype=wp.int32), gravity: wp.vec3, dt: float,
-                 velocity: wp.array(dtype=wp.vec3), angular_velocity: wp.array(dtype=wp.vec3)):
-    k = wp.tid()
-    i = index[k]
-    # a kinematic sphere (zero inverse mass) keeps its velocity and gets no gravity: hold it at rest
-    velocity[i] = wp.vec3(0.0)
-    angular_velocity[i] = wp.vec3(0.0)
-
-
-def hold_spheres(monkeypatch, sim, indices):
-    """Clamp spheres in place (test boundary condition): zero inverse mass/inertia and zero velocity.
-
-    Wraps the engine's bond hook so that right before each integration the held spheres are set
-    at rest (the integrator leaves a zero-inverse-mass sphere's velocity as it is).
-    """
-    import demcal.dem.bonds as bonds_module
-
+def hold_spheres(sim, indices):
+    """Clamp spheres in place (test boundary condition): zero inverse mass and inertia at zero
+    velocity keep them at rest (the integrator leaves a kinematic sphere's velocity as it is)."""
     for i in indices:
-        prescribe(sim, int(i))
-    idx = wp.array(np.asarray(indices, dtype=np.int32), dtype=wp.int32, device=sim.device)
-    original = bonds_module.accumulate_bond_forces
-
-    def with_hold(s):
-        original(s)
-        if s is sim:
-            wp.launch(_hold_kernel, dim=len(indices), device=s.device,
-                      inputs=[idx, wp.vec3(*s.model.gravity), float(s.dt), s.state.velocity,
-                              s.state.angular_velocity])
-
-    monkeypatch.setattr(bonds_module, "accumulate_bond_forces", with_hold)
+        prescribe(sim, int(i), velocity=(0, 0, 0), angular_velocity=(0, 0, 0))
 
 
 def _kinetic_energy(sim, exclude=()):
@@ -353,7 +327,7 @@ def _kinetic_energy(sim, exclude=()):
 
 
 @pytest.mark.slow
-def test_leaf_held_at_its_stem_sags_and_comes_to_rest(monkeypatch):
+def test_leaf_held_at_its_stem_sags_and_comes_to_rest():
     from demcal.dem.bonds import set_local_damping
     from demcal.particles import load_builtin_template
 
@@ -364,7 +338,7 @@ def test_leaf_held_at_its_stem_sags_and_comes_to_rest(monkeypatch):
     sim = template_sim(leaf, dt=1.2e-5, gravity=(0, 0, -9.81), position=(0, 0, 0.1), max_rayleigh_fraction=1.0,
                        domain=((-0.1, -0.1, 0.0), (0.1, 0.1, 0.2)))
     set_local_damping(sim, 0.7)  # quasi-static settling (Potyondy & Cundall's local damping)
-    hold_spheres(monkeypatch, sim, stem)
+    hold_spheres(sim, stem)
     p0 = sim.state.position.numpy().astype(np.float64).copy()
     free = np.setdiff1d(np.arange(leaf.n_spheres), stem)
     tip = free[np.argmax(np.linalg.norm(p0[free] - p0[stem].mean(0), axis=1))]

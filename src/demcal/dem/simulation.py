@@ -43,6 +43,16 @@ BATCH_SPEED_FACTOR = 2.0
 
 
 @dataclass(frozen=True)
+class BatchRecord:
+    """The last batch of steps between two host checks (``Simulation.last_batch``)."""
+
+    steps: int
+    max_displacement: float   # m, largest displacement of a sphere since the last neighbour build
+    max_speed: float          # m/s, largest speed in the batch (batched mode; since the build otherwise)
+    skin: float               # m; a list stays valid while 2 x displacement <= skin (pairs)
+
+
+@dataclass(frozen=True)
 class ProgressInfo:
     """What a progress hook receives during ``Simulation.run``."""
 
@@ -210,6 +220,8 @@ class Simulation:
         self._speed = 0.0
         self._speed_known = False
         self.batches = 0
+        self.last_batch: BatchRecord | None = None
+        self.batch_hook: Callable[[BatchRecord], None] | None = None   # called after every batch (diagnostics)
         v0 = float(np.linalg.norm(model.initial.velocities, axis=1).max()) if len(radii) else 0.0
         lo, hi = model.domain
         drop = math.sqrt(2.0 * float(np.linalg.norm(model.gravity)) * float(np.max(hi - lo)))
@@ -516,6 +528,9 @@ class Simulation:
             self.batches += 1
             if self.state.n_used:
                 flag, displacement, speed = self._read_monitor()
+                self.last_batch = BatchRecord(k, displacement, speed, self._skin())
+                if self.batch_hook is not None:
+                    self.batch_hook(self.last_batch)
                 if self.batched:
                     self._check_overrun(k, displacement)
                     self._speed, self._speed_known = speed, True
