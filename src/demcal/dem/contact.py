@@ -41,7 +41,7 @@ import functools
 
 import warp as wp
 
-from demcal.dem.walls import triangle_closest_feature
+from demcal.dem.walls import face_closest_feature
 
 # forward kernels only: no adjoint code to compile
 wp.set_module_options({"enable_backward": False})
@@ -184,20 +184,22 @@ def effective_inertia(inv_a: wp.float32, inv_b: wp.float32) -> wp.float32:
 
 
 @wp.func
-def closest_on_face(p: wp.vec3, t: int, verts: wp.array(dtype=wp.vec3), faces: wp.array(dtype=wp.int32)):
-    return triangle_closest_feature(p, verts[faces[3 * t]], verts[faces[3 * t + 1]], verts[faces[3 * t + 2]])
+def closest_on_face(p: wp.vec3, t: int, verts: wp.array(dtype=wp.vec3), faces: wp.array(dtype=wp.int32),
+                    bary: wp.array(dtype=wp.vec3)):
+    return face_closest_feature(p, t, verts, faces, bary)
 
 
 @wp.func
 def neighbour_face_wins(p: wp.vec3, r: wp.float32, t: int, dist: wp.float32, eps: wp.float32,
                         first: int, last: int, feature_faces: wp.array(dtype=wp.int32),
-                        verts: wp.array(dtype=wp.vec3), faces: wp.array(dtype=wp.int32)) -> int:
+                        verts: wp.array(dtype=wp.vec3), faces: wp.array(dtype=wp.int32),
+                        bary: wp.array(dtype=wp.vec3)) -> int:
     """1 if a triangle feature_faces[first:last] (other than t) touching the sphere has a closer
     contact, or an equally close face contact, or an equally close one with a lower index."""
     for k in range(first, last):
         a = feature_faces[k]
         if a != t:
-            q = closest_on_face(p, a, verts, faces)
+            q = closest_on_face(p, a, verts, faces, bary)
             da = wp.length(p - wp.vec3(q[0], q[1], q[2]))
             if da < r:
                 if da < dist - eps:
@@ -209,7 +211,7 @@ def neighbour_face_wins(p: wp.vec3, r: wp.float32, t: int, dist: wp.float32, eps
 
 @wp.func
 def shared_feature_kept(p: wp.vec3, r: wp.float32, t: int, feat: int, dist: wp.float32,
-                        verts: wp.array(dtype=wp.vec3), faces: wp.array(dtype=wp.int32),
+                        verts: wp.array(dtype=wp.vec3), faces: wp.array(dtype=wp.int32), bary: wp.array(dtype=wp.vec3),
                         face_edges: wp.array(dtype=wp.int32), edge_start: wp.array(dtype=wp.int32),
                         edge_faces: wp.array(dtype=wp.int32), vert_start: wp.array(dtype=wp.int32),
                         vert_faces: wp.array(dtype=wp.int32)) -> int:
@@ -221,15 +223,16 @@ def shared_feature_kept(p: wp.vec3, r: wp.float32, t: int, feat: int, dist: wp.f
     if feat >= 4:
         e = face_edges[3 * t + feat - 4]
         return 1 - neighbour_face_wins(p, r, t, dist, eps, edge_start[e], edge_start[e + 1], edge_faces,
-                                       verts, faces)
+                                       verts, faces, bary)
     v = faces[3 * t + feat - 1]
     return 1 - neighbour_face_wins(p, r, t, dist, eps, vert_start[v], vert_start[v + 1], vert_faces,
-                                   verts, faces)
+                                   verts, faces, bary)
 
 
 @wp.func
 def face_contact_kept(p: wp.vec3, r: wp.float32, t: int, dist: wp.float32, verts: wp.array(dtype=wp.vec3),
-                      faces: wp.array(dtype=wp.int32), coplanar_start: wp.array(dtype=wp.int32),
+                      faces: wp.array(dtype=wp.int32), bary: wp.array(dtype=wp.vec3),
+                      coplanar_start: wp.array(dtype=wp.int32),
                       coplanar_faces: wp.array(dtype=wp.int32)) -> int:
     """A face contact counts unless an edge-neighbour that is nearly coplanar (< ~20 degrees, listed
     in ``WallTopology.coplanar_faces``) also has a face contact and is closer (or equally close with a
@@ -237,7 +240,7 @@ def face_contact_kept(p: wp.vec3, r: wp.float32, t: int, dist: wp.float32, verts
     the sphere's centre projects into both facets, which must not double the force."""
     for k in range(coplanar_start[t], coplanar_start[t + 1]):
         a = coplanar_faces[k]
-        q = closest_on_face(p, a, verts, faces)
+        q = closest_on_face(p, a, verts, faces, bary)
         if q[3] == wp.float32(0.0):
             da = wp.length(p - wp.vec3(q[0], q[1], q[2]))
             if da < r:
@@ -353,9 +356,10 @@ def contact_kernel(rolling: int, track_energy: bool, gather: bool, kinematics64:
         # wall candidates and history (same layout)
         wall_count: wp.array(dtype=wp.int32), wall_tri: wp.array(dtype=wp.int32), wall_row: int, wall_slot: int,
         wall_shear: wp.array(dtype=wp.vec3), wall_roll: wp.array(dtype=wp.vec3), wall_flag: wp.array(dtype=wp.int32),
+        wall_closest: wp.array(dtype=wp.vec4),
         # wall geometry
-        verts: wp.array(dtype=wp.vec3), faces: wp.array(dtype=wp.int32), face_wall: wp.array(dtype=wp.int32),
-        face_edges: wp.array(dtype=wp.int32), edge_start: wp.array(dtype=wp.int32),
+        verts: wp.array(dtype=wp.vec3), faces: wp.array(dtype=wp.int32), bary: wp.array(dtype=wp.vec3),
+        face_wall: wp.array(dtype=wp.int32), face_edges: wp.array(dtype=wp.int32), edge_start: wp.array(dtype=wp.int32),
         edge_faces: wp.array(dtype=wp.int32), vert_start: wp.array(dtype=wp.int32),
         vert_faces: wp.array(dtype=wp.int32), coplanar_start: wp.array(dtype=wp.int32),
         coplanar_faces: wp.array(dtype=wp.int32), wall_material: wp.array(dtype=wp.int32),
@@ -496,15 +500,16 @@ def contact_kernel(rolling: int, track_energy: bool, gather: bool, kinematics64:
             slot = wbase + k * wall_slot
             tri = wall_tri[slot]
             p = pi - wall_offset[face_wall[tri]]
-            q = closest_on_face(p, tri, verts, faces)
+            q = closest_on_face(p, tri, verts, faces, bary)
+            wall_closest[slot] = q   # for pass 2
             dist = wp.length(p - wp.vec3(q[0], q[1], q[2]))
             kept = int(0)
             if dist < ri and dist > wp.float32(1.0e-6) * ri:
                 feat = int(q[3])
                 if feat == 0:
-                    kept = face_contact_kept(p, ri, tri, dist, verts, faces, coplanar_start, coplanar_faces)
+                    kept = face_contact_kept(p, ri, tri, dist, verts, faces, bary, coplanar_start, coplanar_faces)
                 else:
-                    kept = shared_feature_kept(p, ri, tri, feat, dist, verts, faces, face_edges, edge_start,
+                    kept = shared_feature_kept(p, ri, tri, feat, dist, verts, faces, bary, face_edges, edge_start,
                                                edge_faces, vert_start, vert_faces)
             flag = wall_flag[slot] & 1
             wall_flag[slot] = flag | (kept * 2)
@@ -517,7 +522,7 @@ def contact_kernel(rolling: int, track_energy: bool, gather: bool, kinematics64:
                 tri = wall_tri[slot]
                 w = face_wall[tri]
                 p = pi - wall_offset[w]
-                q = closest_on_face(p, tri, verts, faces)
+                q = wall_closest[slot]
                 dvec = p - wp.vec3(q[0], q[1], q[2])
                 dist = wp.length(dvec)
                 n = dvec / dist

@@ -316,7 +316,9 @@ class NeighbourLists:
                 "tri": wp.zeros(n * k, dtype=wp.int32, device=d),
                 "shear": wp.zeros(n * k, dtype=wp.vec3, device=d),
                 "roll": wp.zeros(n * k, dtype=wp.vec3, device=d),
-                "flag": wp.zeros(n * k, dtype=wp.int32, device=d)}
+                "flag": wp.zeros(n * k, dtype=wp.int32, device=d),
+                # the closest point of each candidate this step (contact kernel scratch, pass 1 -> 2)
+                "closest": wp.zeros(n * k, dtype=wp.vec4, device=d)}
 
     @property
     def pair(self) -> dict:

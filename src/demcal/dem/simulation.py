@@ -397,8 +397,8 @@ class Simulation:
             order, st.position, st.velocity, st.angular_velocity, st.radius, st.mass, st.inv_mass, st.inv_inertia,
             st.material, st.active, st.position64, st.velocity64, st.angular_velocity64,
             p["count"], p["j"], prs, pss, p["shear"], p["roll"],
-            w["count"], w["tri"], wrs, wss, w["shear"], w["roll"], w["flag"],
-            m.wall_vertices, m.wall_faces, m.wall_face_wall, m.wall_face_edges, m.wall_edge_start,
+            w["count"], w["tri"], wrs, wss, w["shear"], w["roll"], w["flag"], w["closest"],
+            m.wall_vertices, m.wall_faces, m.wall_barycentric, m.wall_face_wall, m.wall_face_edges, m.wall_edge_start,
             m.wall_edge_faces, m.wall_vertex_start, m.wall_vertex_faces, m.wall_coplanar_start,
             m.wall_coplanar_faces, m.wall_material, self.wall_offset, self.wall_velocity,
             m.pair_youngs, m.pair_shear, m.pair_damping, m.pair_damping_tangential, m.pair_friction, m.pair_rolling,
@@ -816,7 +816,7 @@ class Simulation:
         arrays = {f"state_{k}": getattr(st, k).numpy() for k in st.array_names()}
         arrays.update({f"sim_{k}": getattr(self, k).numpy() for k in self._SIM_ARRAYS})
         arrays.update({f"pair_{k}": v.numpy() for k, v in L.pair.items()})
-        arrays.update({f"wall_{k}": v.numpy() for k, v in L.wall.items()})
+        arrays.update({f"wall_{k}": v.numpy() for k, v in L.wall.items() if k != "closest"})   # (scratch)
         arrays["list_order"], arrays["list_rank"] = L.orders[L.cur].numpy(), L.ranks[L.cur].numpy()
         for w, wall in enumerate(m.walls):
             arrays[f"wallmesh_{w}_vertices"] = wall.vertices
@@ -857,7 +857,8 @@ class Simulation:
         for k, v in L.pair.items():
             v.assign(arrays[f"pair_{k}"])
         for k, v in L.wall.items():
-            v.assign(arrays[f"wall_{k}"])
+            if f"wall_{k}" in arrays:
+                v.assign(arrays[f"wall_{k}"])
         if "list_order" in arrays:
             L.orders[L.cur].assign(arrays["list_order"])
             L.ranks[L.cur].assign(arrays["list_rank"])

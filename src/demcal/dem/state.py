@@ -67,7 +67,7 @@ import warp as wp
 
 from demcal.dem.materials import (BondParameters, Interaction, Material, damping_prefactor,
                                   effective_shear_modulus, effective_youngs_modulus)
-from demcal.dem.walls import WallMesh, WallTopology, as_wall_mesh, build_topology
+from demcal.dem.walls import WallMesh, WallTopology, as_wall_mesh, barycentric_gradients, build_topology
 from demcal.errors import DemcalError
 
 
@@ -318,6 +318,7 @@ class Model:
         self.wall_edge_faces = i32(topo.edge_faces if len(topo.edge_faces) else [0])
         self.wall_vertex_start = i32(topo.vertex_face_start if len(topo.vertex_face_start) else [0])
         self.wall_vertex_faces = i32(topo.vertex_faces if len(topo.vertex_faces) else [0])
+        self.wall_barycentric = wp.array(barycentric_gradients(topo.vertices, topo.faces), dtype=wp.vec3, device=d)
         self.wall_coplanar_start = i32(topo.coplanar_start)
         self.wall_coplanar_faces = i32(topo.coplanar_faces if len(topo.coplanar_faces) else [0])
         # one BVH mesh per wall, in the wall's own (rest) frame; faces local to the wall

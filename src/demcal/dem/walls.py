@@ -200,17 +200,20 @@ def build_topology(walls: list[WallMesh]) -> WallTopology:
                         cop_start, cop_faces)
 
 
-# two facets count as nearly coplanar when their normals are within ~20 degrees (|cos| > 0.94)
+# two facets count as nearly coplanar when their normals are within ~20 degrees (|cos| > 0.94); flat
+# neighbours (bent by < 1e-6 rad) never both hold a face contact (the interiors of coplanar triangles
+# are disjoint), so they are left out of the check
 COPLANAR_COSINE = 0.94
+FLAT_BEND = 1e-6
 
 
 def _coplanar_neighbours(V, F, face_edges, edge_start, edge_faces) -> tuple[np.ndarray, np.ndarray]:
-    """For each face, its edge-neighbours that are nearly coplanar (the candidates for a double face
-    contact near a shared edge); normals in float32 as the kernels see the mesh."""
+    """For each face, its edge-neighbours that are nearly coplanar but not flat (the candidates for a
+    double face contact near a shared edge, e.g. the facets of a cylinder)."""
     nf = len(F)
     if nf == 0:
         return np.zeros(1, dtype=np.int32), np.zeros(0, dtype=np.int32)
-    v = V.astype(np.float32)
+    v = V.astype(np.float64)
     nrm = np.cross(v[F[:, 1]] - v[F[:, 0]], v[F[:, 2]] - v[F[:, 0]])
     nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
     # every ordered pair of faces sharing an edge: entry k of an edge with L faces pairs with entry k + o (mod L)
@@ -225,7 +228,10 @@ def _coplanar_neighbours(V, F, face_edges, edge_start, edge_faces) -> tuple[np.n
         t_all.append(edge_faces[k].astype(np.int64))
         a_all.append(edge_faces[partner].astype(np.int64))
     t, a = np.concatenate(t_all), np.concatenate(a_all)
-    keep = (t != a) & (np.abs(np.einsum("ij,ij->i", nrm[t], nrm[a])) > COPLANAR_COSINE)
+    cos = np.abs(np.einsum("ij,ij->i", nrm[t], nrm[a]))
+    # the bend angle from the cross product (accurate where the cosine is near 1)
+    bend = np.linalg.norm(np.cross(nrm[t], nrm[a]), axis=1)
+    keep = (t != a) & (cos > COPLANAR_COSINE) & (bend >= FLAT_BEND)
     pairs = np.unique(np.column_stack([t[keep], a[keep]]), axis=0) if np.any(keep) else np.zeros((0, 2), np.int64)
     start = np.zeros(nf + 1, dtype=np.int32)
     start[1:] = np.cumsum(np.bincount(pairs[:, 0], minlength=nf))
@@ -247,18 +253,9 @@ def closest_on_segment(p: wp.vec3, a: wp.vec3, b: wp.vec3) -> wp.vec3:
 
 
 @wp.func
-def triangle_closest_feature(p: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3) -> wp.vec4:
-    """Closest point of triangle abc to p: returns (qx, qy, qz, feature) with the FEATURE_* code.
-
-    Face only when the projection lies strictly inside (all barycentrics > tol); otherwise the
-    nearest edge, snapped to a vertex near its ends, so coplanar neighbours agree on shared features.
-    """
+def _closest_feature(p: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3, u: wp.float32, v: wp.float32) -> wp.vec4:
+    # the classification of triangle_closest_feature, given the barycentrics u (of a), v (of b)
     tol = wp.float32(1.0e-5)
-    n = wp.cross(b - a, c - a)
-    nn = wp.dot(n, n)
-    # barycentric coordinates of the projection of p on the plane
-    u = wp.dot(wp.cross(c - b, p - b), n) / nn
-    v = wp.dot(wp.cross(a - c, p - c), n) / nn
     w = wp.float32(1.0) - u - v
     if u > tol and v > tol and w > tol:
         q = u * a + v * b + w * c
@@ -297,3 +294,44 @@ def triangle_closest_feature(p: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3) -> 
         q = e1
         feat = v1
     return wp.vec4(q[0], q[1], q[2], wp.float32(feat))
+
+
+@wp.func
+def triangle_closest_feature(p: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3) -> wp.vec4:
+    """Closest point of triangle abc to p: returns (qx, qy, qz, feature) with the FEATURE_* code.
+
+    Face only when the projection lies strictly inside (all barycentrics > tol); otherwise the
+    nearest edge, snapped to a vertex near its ends, so coplanar neighbours agree on shared features.
+    """
+    n = wp.cross(b - a, c - a)
+    nn = wp.dot(n, n)
+    # barycentric coordinates of the projection of p on the plane
+    u = wp.dot(wp.cross(c - b, p - b), n) / nn
+    v = wp.dot(wp.cross(a - c, p - c), n) / nn
+    return _closest_feature(p, a, b, c, u, v)
+
+
+@wp.func
+def face_closest_feature(p: wp.vec3, t: int, verts: wp.array(dtype=wp.vec3), faces: wp.array(dtype=wp.int32),
+                         bary: wp.array(dtype=wp.vec3)) -> wp.vec4:
+    """triangle_closest_feature of face t with its barycentric gradients precomputed
+    (``WallTopology.barycentric_gradients``): u = (p - b) . g_u, v = (p - c) . g_v."""
+    a = verts[faces[3 * t]]
+    b = verts[faces[3 * t + 1]]
+    c = verts[faces[3 * t + 2]]
+    return _closest_feature(p, a, b, c, wp.dot(p - b, bary[2 * t]), wp.dot(p - c, bary[2 * t + 1]))
+
+
+def barycentric_gradients(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(2F, 3) float32: per face g_u = n x (c - b) / |n|^2 and g_v = n x (a - c) / |n|^2 (n = (b - a) x (c - a)),
+    so the barycentrics of a point's projection are u = (p - b) . g_u, v = (p - c) . g_v (the scalar triple
+    product of triangle_closest_feature, rearranged)."""
+    if len(faces) == 0:
+        return np.zeros((2, 3), dtype=np.float32)
+    a, b, c = (vertices[faces[:, k]].astype(np.float64) for k in range(3))
+    n = np.cross(b - a, c - a)
+    nn = np.einsum("ij,ij->i", n, n)[:, None]
+    g = np.empty((2 * len(faces), 3))
+    g[0::2] = np.cross(n, c - b) / nn
+    g[1::2] = np.cross(n, a - c) / nn
+    return g.astype(np.float32)
