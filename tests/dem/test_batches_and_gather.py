@@ -16,7 +16,7 @@ PVC = Material("pvc", 1200.0, 1.8e10, 0.45)
 R = 1e-3
 
 
-def _falling_grid(n_side=6, speed=1.5, skin=None, **kw):
+def _falling_grid(n_side=6, speed=1.5, skin=None, dt=1e-6, **kw):
     """n_side^2 spheres in two layers falling at `speed` onto a plate (and onto each other)."""
     b = ModelBuilder(gravity=(0.0, 0.0, -9.81))
     b.add_material(TEA)
@@ -30,7 +30,7 @@ def _falling_grid(n_side=6, speed=1.5, skin=None, **kw):
     b.add_spheres(pos, R, "tea", velocities=vel)
     b.add_wall("plate", plate_mesh("plate", (-0.01, -0.01), (0.03, 0.03), 0.0, "pvc"), material="pvc")
     b.set_domain((-0.02, -0.02, -0.01), (0.04, 0.04, 0.03))
-    return Simulation(b.finalize(), dt=1e-6, skin=skin, **kw)
+    return Simulation(b.finalize(), dt=dt, skin=skin, **kw)
 
 
 def test_a_batch_that_overruns_the_skin_is_an_error_not_a_missed_contact():
@@ -175,3 +175,22 @@ def test_run_advances_whole_batches(mode):
     sim = _falling_grid(speed=0.0, batched=True, graph_steps=16, force_mode=mode)
     sim.run(250 * sim.dt)   # 250 steps: chunks that are multiples of 16, the last one shorter
     assert sim.step_count == 250
+
+
+def test_the_measured_skin_widens_in_fast_flow_and_changes_the_trajectory_only_by_rounding():
+    runs = {}
+    for skin in (0.1 * R, None, 0.8 * R):
+        # impacts at 1.5-2 m/s, 20 % of the Rayleigh step: a 0.25 R skin would be rebuilt every ~8 steps
+        sim = _falling_grid(skin=skin, dt=1e-5)
+        sim.step(300)
+        runs[skin] = sim
+    measured = runs[None]
+    assert measured.skin_factor > 0.25   # widened: rebuilds came more often than every 10 steps
+    assert measured.lists.builds < runs[0.1 * R].lists.builds
+    for skin in (0.1 * R, 0.8 * R):
+        np.testing.assert_allclose(measured.positions(), runs[skin].positions(), rtol=0, atol=1e-3 * R)
+        np.testing.assert_allclose(measured.velocities(), runs[skin].velocities(), rtol=0, atol=1e-3)
+    # a bed that hardly moves keeps the narrowest skin (the cheapest per step)
+    slow = _falling_grid(speed=0.0, dt=1e-5)
+    slow.step(300)
+    assert slow.skin_factor == 0.25

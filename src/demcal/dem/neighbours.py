@@ -298,6 +298,7 @@ class NeighbourLists:
         self.values = wp.zeros(2 * capacity, dtype=wp.int32, device=device)
         self.builds = 0
         self._build_cache: dict = {}
+        self._grids: dict = {}
 
     def strides(self, k: int) -> tuple[int, int]:
         """(row stride, slot stride) of a list with k slots per row."""
@@ -365,11 +366,13 @@ class NeighbourLists:
             dims = np.maximum(3, (dims * 0.8).astype(np.int64))
         dims = tuple(int(x) for x in dims)
         if self.grid_dims != dims:
-            n_cells = int(np.prod(dims))
-            self.cell_start = wp.zeros(n_cells, dtype=wp.int32, device=self.device)
-            self.cell_end = wp.zeros(n_cells, dtype=wp.int32, device=self.device)
+            # one table per grid (a measured skin may switch between two cell sizes)
+            if dims not in self._grids:
+                n_cells = int(np.prod(dims))
+                self._grids[dims] = (wp.zeros(n_cells, dtype=wp.int32, device=self.device),
+                                     wp.zeros(n_cells, dtype=wp.int32, device=self.device))
+            self.cell_start, self.cell_end = self._grids[dims]
             self.grid_dims = dims
-            self._build_cache = {}
         return dims
 
     def _grow(self, which: str, needed: int) -> None:
@@ -445,7 +448,7 @@ class NeighbourLists:
                    bool(same_body_contacts), id(wall_offset))
             launches = self._build_cache.get(key)
             if launches is None:
-                if len(self._build_cache) > 8:
+                if len(self._build_cache) > 16:
                     self._build_cache.clear()
                 launches = self._build_cache[key] = self._record_build(
                     model, state, n_used, skin, max_radius, same_body_contacts, wall_offset, dims)

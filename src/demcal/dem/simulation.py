@@ -35,6 +35,15 @@ from demcal.errors import DemcalError
 
 
 FORCE_MODES = ("scatter", "gather")
+# measured skin: factor of the largest radius in [0.25, 1.0] in steps of 1.25, widened while rebuilds come
+# more often than every 10 steps on average, narrowed while rarer than every 40 (repose-quick: 0.25 r
+# rebuilt every ~6.5 steps and cost 0.62 ms a step, 0.6 r every ~14 steps and 0.51 ms; a settling bed
+# rebuilt every few hundred steps keeps 0.25 r, the cheapest per step)
+SKIN_FACTOR_MIN = 0.25
+SKIN_STEP = 1.25
+SKIN_STEPS_MAX = 6   # 0.25 x 1.25^6 = 0.95
+SKIN_INTERVAL_LOW = 10.0
+SKIN_INTERVAL_HIGH = 40.0
 # displacement a batch of K steps may use up: this share of the skin (the rest is the threshold)
 BATCH_SKIN_SHARE = 0.25
 # bound on any sphere's speed inside a batch: this factor times the largest speed measured (a struck
@@ -82,7 +91,8 @@ class Simulation:
         same_body_contacts: compute Hertz-Mindlin between spheres of one bonded body.
         track_energy: accumulate elastic energy and dissipation per sphere (costs a little).
         max_rayleigh_fraction: an explicit dt above this fraction of the Rayleigh step is refused.
-        skin: Verlet skin in m (default 0.25 of the largest radius).
+        skin: Verlet skin in m; default (None) a measured skin: 0.25 of the largest radius, widened
+            up to ~1 radius while the lists must be rebuilt more often than every 10 steps.
         bond_damping_ratio: viscous damping of each parallel-bond spring, fraction of critical (0 = off,
             the default; see ``demcal.dem.bonds``).
         bond_local_damping: Cundall local damping coefficient of bonded spheres in [0, 1) (0 = off).
@@ -174,6 +184,11 @@ class Simulation:
             self._check_dt(self.rayleigh_step, "the smallest sphere")
         self.max_radius = float(radii.max()) if len(radii) else float(reference_radius or 0.0)
         self.skin = float(skin) if skin is not None else None
+        # measured skin (skin=None): its factor of the largest radius, adapted to the rebuild interval
+        self.skin_factor = SKIN_FACTOR_MIN
+        self._built_skin = None
+        self._last_build_step = 0
+        self._interval_average = None
         # wall motion: offset(t) = base + v * (k dt)
         nw = max(model.n_walls, 1)
         self._wall_base = np.zeros((nw, 3))
@@ -290,15 +305,41 @@ class Simulation:
         return self.state.n_used
 
     def _skin(self) -> float:
-        return self.skin if self.skin is not None else 0.25 * max(self.max_radius, 1e-12)
+        """The skin the current lists were built with."""
+        return self._built_skin if self._built_skin is not None else self._next_skin()
+
+    def _next_skin(self) -> float:
+        """The skin of the next build: the one given, or the measured one (``skin_factor`` x r_max)."""
+        return self.skin if self.skin is not None else self.skin_factor * max(self.max_radius, 1e-12)
+
+    def _measure_skin(self) -> None:
+        """A rebuild flagged by the motion: adapt the skin factor to the rebuild interval (steps since the
+        last build, averaged over the last few): frequent rebuilds (fast flow) widen the skin, rare ones
+        narrow it again; the factor moves in steps of 1.25 within [0.25, 1.0] of the largest radius.
+        Deterministic: it depends on step counts only."""
+        if self.skin is not None:
+            return
+        interval = self.step_count - self._last_build_step
+        self._interval_average = (interval if self._interval_average is None
+                                  else 0.75 * self._interval_average + 0.25 * interval)
+        k = int(round(math.log(self.skin_factor / SKIN_FACTOR_MIN) / math.log(SKIN_STEP)))
+        if self._interval_average < SKIN_INTERVAL_LOW:
+            k += 1
+        elif self._interval_average > SKIN_INTERVAL_HIGH:
+            k -= 1
+        k = max(0, min(k, SKIN_STEPS_MAX))
+        self.skin_factor = SKIN_FACTOR_MIN * SKIN_STEP ** k
 
     def _rebuild(self) -> None:
         st = self.state
         if st.n_used == 0:
             return
         sizes = (self.lists.max_nbr, self.lists.max_wall)
-        self.lists.rebuild(self.model, st, st.n_used, self._skin(), self.max_radius, self.same_body_contacts,
+        skin = self._next_skin()
+        self.lists.rebuild(self.model, st, st.n_used, skin, self.max_radius, self.same_body_contacts,
                            self.wall_offset)
+        self._built_skin = skin
+        self._last_build_step = self.step_count
         wp.copy(self.reference_position, st.position)
         self._wall_offset_at_build = self._wall_offsets_host().copy()
         self.rebuild_flag.zero_()
@@ -536,6 +577,7 @@ class Simulation:
                     self._speed, self._speed_known = speed, True
                     self.max_speed_sq.zero_()
             if flag != 0:
+                self._measure_skin()
                 self._rebuild()
             if self.step_count % self.check_every < k:
                 self.check_stability()
@@ -806,6 +848,8 @@ class Simulation:
             "n_bonds_used": st.n_bonds_used, "max_radius": self.max_radius, "rayleigh_step": self.rayleigh_step,
             "max_nbr": L.max_nbr, "max_wall": L.max_wall, "list_cur": L.cur, "list_n_built": L.n_built,
             "list_builds": L.builds, "speed": self._speed, "speed_known": self._speed_known,
+            "skin_factor": self.skin_factor, "built_skin": self._built_skin, "last_build_step": self._last_build_step,
+            "interval_average": self._interval_average,
             "materials": [[x.name, x.density, x.shear_modulus, x.poisson_ratio] for x in m.materials],
             "interactions": [[a, b, i.restitution, i.static_friction, i.rolling_friction]
                              for (a, b), i in m.interactions.items()],
@@ -869,6 +913,10 @@ class Simulation:
         sim._wall_steps = np.array(arrays["wall_steps"])
         sim._wall_offset_at_build = np.array(arrays["wall_offset_at_build"])
         sim._speed, sim._speed_known = meta.get("speed", 0.0), meta.get("speed_known", False)
+        sim.skin_factor = meta.get("skin_factor", SKIN_FACTOR_MIN)
+        sim._built_skin = meta.get("built_skin")
+        sim._last_build_step = meta.get("last_build_step", 0)
+        sim._interval_average = meta.get("interval_average")
         sim.time, sim.step_count = meta["time"], meta["step_count"]
         sim.max_radius, sim.rayleigh_step = meta["max_radius"], meta["rayleigh_step"]
         wp.synchronize_device(model.device)
