@@ -72,13 +72,22 @@ def build_leaf_bed(n_leaves: int, template_name: str, sphere_radius: float, devi
 
 
 def timed(sim, steps: int, warmup: int) -> tuple[float, float]:
+    """(wall seconds, particle-steps per wall second) of `steps` steps after `warmup` untimed ones."""
+    wall, rate, _, _ = timed_cpu(sim, steps, warmup)
+    return wall, rate
+
+
+def timed_cpu(sim, steps: int, warmup: int) -> tuple[float, float, float, float]:
+    """As ``timed``, plus the process's CPU seconds and particle-steps per CPU second: on a shared
+    machine the CPU time counts only the time the process ran (a load-robust figure)."""
     sim.step(warmup)
     _ = sim.positions()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     sim.step(steps)
     _ = sim.positions()
-    wall = time.perf_counter() - t0
-    return wall, sim.n_active * steps / wall
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    n = sim.n_active * steps
+    return wall, n / wall, cpu, n / max(cpu, 1e-12)
 
 
 def hang_sag(sphere_radius: float, dt: float, duration: float, template_name: str, device: str) -> dict:
@@ -98,7 +107,7 @@ def hang_sag(sphere_radius: float, dt: float, duration: float, template_name: st
     # no contacts inside one leaf: the bond springs, not the Rayleigh step, limit dt
     sim = Simulation(b.finalize(device=device), dt=dt, max_rayleigh_fraction=1.0, bond_local_damping=0.7)
     st = sim.state
-    for arr in (st.inv_mass, st.inv_inertia):  # held stem: kinematic at rest
+    for arr in (sim.model.inv_mass, sim.model.inv_inertia):  # held stem: kinematic at rest
         a = arr.numpy()
         a[stem] = 0.0
         arr.assign(a)

@@ -17,8 +17,9 @@ Each N runs in its own subprocess so its peak memory (ru_maxrss) is its own; the
 
     python benchmarks/throughput.py --sizes 10000 50000 200000 --steps 1000 --device cpu
 
-prints one JSON document: per N the particle-steps per second, the time per
-particle-step, contacts per particle at the end (sphere-sphere overlaps counted from the
+prints one JSON document: per N the particle-steps per second (wall clock, and per CPU
+second of the process: on a shared machine the latter counts only the time the benchmark
+ran), the time per particle-step, contacts per particle at the end (sphere-sphere overlaps counted from the
 final positions with a k-d tree, wall contacts separately), peak RSS and the Python-side
 tracemalloc peak; and the growth of the time per particle-step from the smallest to the
 largest N (target < 30 %).
@@ -165,10 +166,10 @@ def run_one(n: int, steps: int, warmup: int, device: str) -> dict:
     sim.step(warmup)
     _ = sim.positions()        # synchronise
     t_warm = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     sim.step(steps)
     pos = np.asarray(sim.positions(), dtype=np.float64)   # synchronises the device
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     _, py_peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     # ru_maxrss is in KiB on Linux
@@ -179,6 +180,7 @@ def run_one(n: int, steps: int, warmup: int, device: str) -> dict:
         "steps": steps, "warmup_steps": warmup, "dt_s": sim.dt, "simulated_time_s": (steps + warmup) * sim.dt,
         "wall_time_s": wall, "build_time_s": t_build, "warmup_time_s": t_warm,
         "particle_steps_per_s": n * steps / wall, "time_per_particle_step_s": wall / (n * steps),
+        "cpu_time_s": cpu, "particle_steps_per_cpu_s": n * steps / cpu,
         **contacts, "peak_rss_bytes": int(rss_peak), "peak_python_heap_bytes": int(py_peak),
         "max_speed_end_m_s": float(sim.max_speed()),
     }
@@ -195,13 +197,15 @@ def run_one_bonded(n: int, steps: int, warmup: int, device: str) -> dict:
     t0 = time.perf_counter()
     sim, _ = bonded_throughput.build_leaf_bed(n_leaves, "one_bud_two_leaves", 1e-3, device)
     t_build = time.perf_counter() - t0
-    wall, rate = bonded_throughput.timed(sim, steps, warmup)
+    wall, rate, cpu, cpu_rate = bonded_throughput.timed_cpu(sim, steps, warmup)
     rss_peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     return {
         "engine": "demcal", "case": "bonded leaf bed", "device": device, "n_leaves": n_leaves,
         "n_spheres": int(sim.n_active), "n_bonds": int(sim.bond_count()), "broken_bonds": int(sim.broken_bond_count()),
         "steps": steps, "warmup_steps": warmup, "dt_s": sim.dt, "wall_time_s": wall, "build_time_s": t_build,
-        "particle_steps_per_s": rate, "time_per_particle_step_s": 1.0 / rate, "peak_rss_bytes": int(rss_peak),
+        "particle_steps_per_s": rate, "time_per_particle_step_s": 1.0 / rate, "cpu_time_s": cpu,
+        "particle_steps_per_cpu_s": cpu_rate, "skin_factor": sim.skin_factor, "neighbour_builds": sim.lists.builds,
+        "peak_rss_bytes": int(rss_peak),
     }
 
 
@@ -254,13 +258,17 @@ def main(argv=None) -> int:
     for n in args.sizes:
         steps = args.steps_large if (args.steps_large and n >= 100_000) else args.steps
         results.append(run_in_subprocess(n, steps, args.warmup, args.device))
-        print(f"# N={n}: {results[-1]['particle_steps_per_s'] / 1e6:.3f} M particle-steps/s", file=sys.stderr)
+        print(f"# N={n}: {results[-1]['particle_steps_per_s'] / 1e6:.3f} M particle-steps/s "
+              f"({results[-1]['particle_steps_per_cpu_s'] / 1e6:.3f} M per CPU second)", file=sys.stderr)
         if not args.no_bonded:
             b = run_in_subprocess(n, steps, args.warmup, args.device, bonded=True)
             b["bonded_over_plain_rate"] = b["particle_steps_per_s"] / results[-1]["particle_steps_per_s"]
+            b["bonded_over_plain_cpu_rate"] = b["particle_steps_per_cpu_s"] / results[-1]["particle_steps_per_cpu_s"]
             bonded.append(b)
             print(f"# N={n} bonded leaves: {b['particle_steps_per_s'] / 1e6:.3f} M particle-steps/s "
-                  f"({b['bonded_over_plain_rate']:.2f} of plain)", file=sys.stderr)
+                  f"({b['bonded_over_plain_rate']:.2f} of plain; per CPU second "
+                  f"{b['particle_steps_per_cpu_s'] / 1e6:.3f} M, {b['bonded_over_plain_cpu_rate']:.2f} of plain)",
+                  file=sys.stderr)
     print(json.dumps({"benchmark": "demcal settling bed", "machine": machine_info(), "results": results,
                       "bonded_leaf_beds": bonded, "time_per_particle_step_growth": growth(results)}, indent=2))
     return 0

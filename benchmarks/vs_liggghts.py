@@ -11,7 +11,9 @@ excludes set-up. The demcal side runs in a subprocess per N (as in throughput.py
     python benchmarks/vs_liggghts.py --sizes 10000 50000 --steps 1000
 
 prints JSON: per N both rates (particle-steps/s; with ``--repeats k`` the two codes alternate k
-times and the best and the median of each are reported), contacts per particle at the end for
+times and the best and the median of each are reported; also per CPU second: demcal's process
+time of the timed steps, LIGGGHTS' process CPU time less that of the same deck with one timed
+step, so a shared machine's load cancels), contacts per particle at the end for
 both (counted from final positions by the same k-d tree function), and the ratio
 demcal / LIGGGHTS (> 1: demcal faster). Needs ``liggghts`` on PATH (Debian package
 ``liggghts``: ``apt-get install -y liggghts``).
@@ -32,6 +34,7 @@ import argparse
 import json
 import os
 import re
+import resource
 import shutil
 import subprocess
 import sys
@@ -159,7 +162,7 @@ def read_last_dump_frame(path: Path) -> np.ndarray:
     return rows[:, 1:4]
 
 
-def run_liggghts_bed(n: int, steps: int, warmup: int, workdir: Path) -> dict:
+def run_liggghts_bed(n: int, steps: int, warmup: int, workdir: Path, baseline_cpu_s: float | None = None) -> dict:
     exe = find_liggghts()
     bed = tp.make_bed(n)
     data = workdir / f"bed_{n}.data"
@@ -168,19 +171,26 @@ def run_liggghts_bed(n: int, steps: int, warmup: int, workdir: Path) -> dict:
     dump = workdir / f"bed_{n}.dump"
     # skin: 0.1 R x 2, the usual LIGGGHTS choice for mono-sized beds
     deck.write_text(bed_deck(data.name, steps, warmup, dump.name, bed.box_lower, bed.box_upper, 0.2 * bed.radius))
-    t0 = time.perf_counter()
+    t0, r0 = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
     proc = subprocess.run([exe, "-in", deck.name, "-echo", "none", "-log", "log.liggghts"], cwd=workdir,
                           capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
-    wall = time.perf_counter() - t0
+    wall, r1 = time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu_process = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
     log = proc.stdout + proc.stderr
     if proc.returncode != 0:
         raise RuntimeError(f"LIGGGHTS failed (rc {proc.returncode}):\n{log[-3000:]}")
     loop, s, atoms = parse_loop_time(log)
     pos = read_last_dump_frame(dump)
     contacts = tp.count_contacts(pos, bed.radius, bed.box_lower, bed.box_upper)
-    return {"engine": "LIGGGHTS", "executable": exe, "n_spheres": n, "n_atoms_end": atoms, "steps": s,
-            "warmup_steps": warmup, "dt_s": tp.DT, "wall_time_s": loop, "process_wall_time_s": wall,
-            "particle_steps_per_s": n * s / loop, "time_per_particle_step_s": loop / (n * s), **contacts}
+    out = {"engine": "LIGGGHTS", "executable": exe, "n_spheres": n, "n_atoms_end": atoms, "steps": s,
+           "warmup_steps": warmup, "dt_s": tp.DT, "wall_time_s": loop, "process_wall_time_s": wall,
+           "process_cpu_time_s": cpu_process, "particle_steps_per_s": n * s / loop,
+           "time_per_particle_step_s": loop / (n * s), **contacts}
+    if baseline_cpu_s is not None:
+        # the timed run's CPU time: the process's, less that of the same deck with no timed steps
+        out["cpu_time_s"] = max(cpu_process - baseline_cpu_s, 1e-9)
+        out["particle_steps_per_cpu_s"] = n * s / out["cpu_time_s"]
+    return out
 
 
 def liggghts_version() -> str:
@@ -214,21 +224,30 @@ def main(argv=None) -> int:
             steps = args.steps_large if (args.steps_large and n >= 100_000) else args.steps
             # alternate the two codes; on a shared machine the best of the repeats is the least disturbed
             dems, ligs = [], []
+            # LIGGGHTS' CPU time of set-up, warm-up and output alone: the same deck with 1 timed step
+            baseline = min(run_liggghts_bed(n, 1, args.warmup, workdir)["process_cpu_time_s"] for _ in range(2))
             for _ in range(args.repeats):
                 dems.append(tp.run_in_subprocess(n, steps, args.warmup, args.device))
-                ligs.append(run_liggghts_bed(n, steps, args.warmup, workdir))
+                ligs.append(run_liggghts_bed(n, steps, args.warmup, workdir, baseline))
             dem = max(dems, key=lambda r: r["particle_steps_per_s"])
             lig = max(ligs, key=lambda r: r["particle_steps_per_s"])
             ratio = dem["particle_steps_per_s"] / lig["particle_steps_per_s"]
             med = (float(np.median([r["particle_steps_per_s"] for r in dems]))
                    / float(np.median([r["particle_steps_per_s"] for r in ligs])))
+            med_cpu = (float(np.median([r["particle_steps_per_cpu_s"] for r in dems]))
+                       / float(np.median([r["particle_steps_per_cpu_s"] for r in ligs])))
             rows.append({"n_spheres": n, "steps": steps, "repeats": args.repeats, "demcal": dem, "liggghts": lig,
                          "demcal_rates_all": [r["particle_steps_per_s"] for r in dems],
                          "liggghts_rates_all": [r["particle_steps_per_s"] for r in ligs],
-                         "ratio_demcal_over_liggghts": ratio, "ratio_of_medians": med})
+                         "demcal_cpu_rates_all": [r["particle_steps_per_cpu_s"] for r in dems],
+                         "liggghts_cpu_rates_all": [r["particle_steps_per_cpu_s"] for r in ligs],
+                         "liggghts_baseline_cpu_s": baseline,
+                         "ratio_demcal_over_liggghts": ratio, "ratio_of_medians": med,
+                         "ratio_of_medians_cpu": med_cpu, "load_average_1min": os.getloadavg()[0]})
             print(f"# N={n}: demcal {dem['particle_steps_per_s'] / 1e6:.3f} M/s, LIGGGHTS "
                   f"{lig['particle_steps_per_s'] / 1e6:.3f} M/s (best of {args.repeats}), ratio {ratio:.3f}, "
-                  f"ratio of medians {med:.3f}", file=sys.stderr)
+                  f"ratio of medians {med:.3f}; per CPU second: ratio of medians {med_cpu:.3f} "
+                  f"(load {os.getloadavg()[0]:.1f})", file=sys.stderr)
     finally:
         if not args.keep:
             shutil.rmtree(workdir, ignore_errors=True)

@@ -50,11 +50,11 @@ def prescribe(sim: Simulation, index: int, velocity=None, angular_velocity=None,
     """Make a sphere kinematic: zero inverse mass/inertia keeps its (set) velocity constant (gravity 0)."""
     st = sim.state
     if translate:
-        a = st.inv_mass.numpy(); a[index] = 0.0; st.inv_mass.assign(a)
+        a = sim.model.inv_mass.numpy(); a[index] = 0.0; sim.model.inv_mass.assign(a)
         if velocity is not None:
             v = st.velocity.numpy(); v[index] = velocity; st.velocity.assign(v)
     if rotate:
-        a = st.inv_inertia.numpy(); a[index] = 0.0; st.inv_inertia.assign(a)
+        a = sim.model.inv_inertia.numpy(); a[index] = 0.0; sim.model.inv_inertia.assign(a)
         if angular_velocity is not None:
             w = st.angular_velocity.numpy(); w[index] = angular_velocity; st.angular_velocity.assign(w)
 
@@ -293,7 +293,7 @@ def test_rigidly_spinning_leaf_stores_no_bond_force():
         worst = max(worst, float(f))
     st = sim.state
     nb = st.n_bonds_used
-    k_n = float(st.bond_normal_stiffness.numpy()[0]) * math.pi * float(st.bond_radius.numpy()[0]) ** 2
+    k_n = float(sim.model.bond_normal_stiffness.numpy()[0]) * math.pi * float(sim.model.bond_radius.numpy()[0]) ** 2
     rho = np.linalg.norm(st.extra["rigid_body_frame"][0].numpy(), axis=1).max()
     noise32 = k_n * float(np.finfo(np.float32).eps) * omega * rho * sim.dt * math.sqrt(n_done)
     print(f"objectivity: {n_done} steps, rotation {omega * n_done * sim.dt:.1f} rad, max bond force "
@@ -319,10 +319,10 @@ def _kinetic_energy(sim, exclude=()):
     st, n = sim.state, sim.state.n_used
     keep = np.ones(n, bool)
     keep[list(exclude)] = False
-    m = st.mass.numpy()[:n][keep].astype(np.float64)
+    m = sim.model.mass.numpy()[:n][keep].astype(np.float64)
     v = st.velocity.numpy()[:n][keep].astype(np.float64)
     w = st.angular_velocity.numpy()[:n][keep].astype(np.float64)
-    inertia = 1.0 / st.inv_inertia.numpy()[:n][keep].astype(np.float64)
+    inertia = 1.0 / sim.model.inv_inertia.numpy()[:n][keep].astype(np.float64)
     return float(0.5 * (m * (v**2).sum(1)).sum() + 0.5 * (inertia * (w**2).sum(1)).sum())
 
 
@@ -476,7 +476,7 @@ def test_free_leaf_spinning_in_the_engine_keeps_its_spin_and_feels_only_centripe
     w = st.angular_velocity.numpy()
     w[: leaf.n_spheres] = omega
     st.angular_velocity.assign(w)
-    m = st.mass.numpy()[: leaf.n_spheres].astype(np.float64)
+    m = sim.model.mass.numpy()[: leaf.n_spheres].astype(np.float64)
     centripetal = float(np.sum(m * 10.0**2 * np.linalg.norm((x - c)[:, :2], axis=1)))
     ke0 = _kinetic_energy(sim)
     worst = 0.0

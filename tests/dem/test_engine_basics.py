@@ -277,8 +277,7 @@ def test_energy_is_conserved_without_damping_and_friction():
 
 def _make_kinematic(sim: Simulation, index: int, translate: bool = True, rotate: bool = True) -> None:
     """Inverse mass / inertia 0 = a kinematic sphere (held, or moving at its set velocity)."""
-    st = sim.state
-    for on, arr in ((translate, st.inv_mass), (rotate, st.inv_inertia)):
+    for on, arr in ((translate, sim.model.inv_mass), (rotate, sim.model.inv_inertia)):
         if on:
             a = arr.numpy()
             a[index] = 0.0

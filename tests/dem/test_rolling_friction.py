@@ -82,8 +82,7 @@ def test_slope_steeper_than_atan_mu_r_rolls_gentler_stops(rolling_model, slope_d
 
 
 def _kinematic(sim: Simulation, index: int, translate: bool = True, rotate: bool = False) -> None:
-    st = sim.state
-    for on, arr in ((translate, st.inv_mass), (rotate, st.inv_inertia)):
+    for on, arr in ((translate, sim.model.inv_mass), (rotate, sim.model.inv_inertia)):
         if on:
             a = arr.numpy()
             a[index] = 0.0

@@ -271,12 +271,12 @@ def local_damping(force: wp.array(dtype=wp.vec3), torque: wp.array(dtype=wp.vec3
 
 def bond_kernel_inputs(sim, gather_outputs=None) -> list:
     """The bond kernel's inputs for a simulation (the per-bond outputs: ``gather_outputs`` or dummies)."""
-    st = sim.state
+    st, model = sim.state, sim.model
     outs = gather_outputs or (st.bond_normal_force,) * 3
-    return [st.bond_pairs, st.bond_active, st.bond_normal_force, st.bond_shear_force, st.bond_twist_moment,
-            st.bond_bend_moment, st.bond_normal_stiffness, st.bond_shear_stiffness,
-            st.bond_critical_normal_stress, st.bond_critical_shear_stress, st.bond_radius,
-            st.position, st.velocity, st.angular_velocity, st.radius, st.active, st.inv_mass, st.inv_inertia,
+    return [model.bond_pairs, st.bond_active, st.bond_normal_force, st.bond_shear_force, st.bond_twist_moment,
+            st.bond_bend_moment, model.bond_normal_stiffness, model.bond_shear_stiffness,
+            model.bond_critical_normal_stress, model.bond_critical_shear_stress, model.bond_radius,
+            st.position, st.velocity, st.angular_velocity, model.radius, st.active, model.inv_mass, model.inv_inertia,
             st.position64, st.velocity64, st.angular_velocity64, float(sim.dt), sim.bond_damping_ratio,
             st.force, st.torque, *outs]
 
@@ -328,7 +328,7 @@ def accumulate_bond_forces(sim) -> None:
     sync and the integrator); this stand-alone pass serves tests that drive the bond kernel on
     prescribed motion.
     """
-    st = sim.state
+    st, model = sim.state, sim.model
     if st.kinematics64 and st.n_used > 0:
         wp.launch(sync_kinematics64, dim=int(st.n_used), device=sim.device, inputs=[
             st.position, st.velocity, st.angular_velocity, st.position64, st.velocity64, st.angular_velocity64])
@@ -339,19 +339,19 @@ def accumulate_bond_forces(sim) -> None:
     wp.launch(kernel, dim=nb, device=sim.device, inputs=bond_kernel_inputs(sim))
     if sim.bond_local_damping > 0.0:
         wp.launch(local_damping, dim=int(st.n_used), device=sim.device, inputs=[
-            st.force, st.torque, st.velocity, st.angular_velocity, st.mass, st.inv_mass, st.body, st.active,
+            st.force, st.torque, st.velocity, st.angular_velocity, model.mass, model.inv_mass, model.body, st.active,
             wp.vec3(*sim.model.gravity), sim.bond_local_damping])
 
 
 def bond_stresses(sim):
     """(sigma_max, tau_max) of every used bond slot, Pa, from the stored forces (numpy, for checks)."""
-    st = sim.state
+    st, model = sim.state, sim.model
     nb = int(st.n_bonds_used)
-    rb = st.bond_radius.numpy()[:nb].astype(np.float64)
+    rb = model.bond_radius.numpy()[:nb].astype(np.float64)
     area = np.pi * rb**2
     polar = 0.5 * np.pi * rb**4
     inertia = 0.5 * polar
-    pairs = st.bond_pairs.numpy()[:nb]
+    pairs = model.bond_pairs.numpy()[:nb]
     pos = st.position.numpy().astype(np.float64)
     d = pos[pairs[:, 1]] - pos[pairs[:, 0]]
     n = d / np.linalg.norm(d, axis=1)[:, None]
@@ -369,14 +369,14 @@ def bond_elastic_energy(sim) -> float:
 
     Parallel-bond springs: E = |Fn|^2 / (2 Sn A) + |Ft|^2 / (2 St A) + |Mn|^2 / (2 St J) + |Mt|^2 / (2 Sn I).
     """
-    st = sim.state
+    st, model = sim.state, sim.model
     nb = int(st.n_bonds_used)
     if nb == 0:
         return 0.0
     act = st.bond_active.numpy()[:nb] != 0
-    rb = st.bond_radius.numpy()[:nb][act].astype(np.float64)
-    sn = st.bond_normal_stiffness.numpy()[:nb][act].astype(np.float64)
-    stf = st.bond_shear_stiffness.numpy()[:nb][act].astype(np.float64)
+    rb = model.bond_radius.numpy()[:nb][act].astype(np.float64)
+    sn = model.bond_normal_stiffness.numpy()[:nb][act].astype(np.float64)
+    stf = model.bond_shear_stiffness.numpy()[:nb][act].astype(np.float64)
     area, polar = np.pi * rb**2, 0.5 * np.pi * rb**4
     sq = lambda arr: np.sum(arr.numpy()[:nb][act].astype(np.float64) ** 2, axis=1)  # noqa: E731
     return float(np.sum(sq(st.bond_normal_force) / (2 * sn * area) + sq(st.bond_shear_force) / (2 * stf * area)

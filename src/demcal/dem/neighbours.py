@@ -419,7 +419,7 @@ class NeighbourLists:
         old_p, new_p = self.pairs[self.cur], self.pairs[new]
         after.append(wp.launch(build_pair_list, dim=n_used, inputs=[
             self.cell_start, self.cell_end, self.values, lower, inv_cell, nx, ny, nz, state.position,
-            state.radius, state.active, state.body, int(same_body_contacts),
+            model.radius, state.active, model.body, int(same_body_contacts),
             float(max_radius), float(skin), self.max_nbr, int(self.full), ordered, self.orders[new],
             self.ranks[self.cur], self.n_built, rs, ss,
             old_p["count"], old_p["j"], old_p["shear"], old_p["roll"], int(self.type_c),
@@ -428,7 +428,7 @@ class NeighbourLists:
             old_w, new_w = self.walls[self.cur], self.walls[new]
             rs, ss = self.strides(self.max_wall)
             after.append(wp.launch(build_wall_list, dim=n_used, inputs=[
-                state.position, state.radius, state.active, model.wall_mesh_ids, model.wall_face_offset,
+                state.position, model.radius, state.active, model.wall_mesh_ids, model.wall_face_offset,
                 model.n_walls, wall_offset, model.wall_vertices, model.wall_faces, float(skin), self.max_wall,
                 ordered, self.orders[new], self.ranks[self.cur], self.n_built, rs, ss,
                 old_w["count"], old_w["tri"], old_w["shear"], old_w["roll"], old_w["flag"],

@@ -435,8 +435,8 @@ class Simulation:
         prs, pss = L.strides(L.max_nbr)
         wrs, wss = L.strides(L.max_wall)
         out.append(wp.launch(kernel, dim=n, inputs=[
-            order, st.position, st.velocity, st.angular_velocity, st.radius, st.mass, st.inv_mass, st.inv_inertia,
-            st.material, st.active, st.position64, st.velocity64, st.angular_velocity64,
+            order, st.position, st.velocity, st.angular_velocity, m.radius, m.mass, m.inv_mass, m.inv_inertia,
+            m.material, st.active, st.position64, st.velocity64, st.angular_velocity64,
             p["count"], p["j"], prs, pss, p["shear"], p["roll"],
             w["count"], w["tri"], wrs, wss, w["shear"], w["roll"], w["flag"], w["closest"],
             m.wall_vertices, m.wall_faces, m.wall_barycentric, m.wall_face_wall, m.wall_face_edges, m.wall_edge_start,
@@ -453,8 +453,8 @@ class Simulation:
         ik = contact.integrate_kernel(cfg["rolling"] == contact.ROLLING_TYPE_A, cfg["track_energy"],
                                       cfg["kinematics64"], self.bond_local_damping > 0.0, gather_bonds)
         out.append(wp.launch(ik, dim=n, inputs=[
-            st.position, st.velocity, st.angular_velocity, st.force, st.torque, self.rolling_torque, st.mass,
-            st.inv_mass, st.inv_inertia, st.body, st.active, self.reference_position, wp.vec3(*m.gravity),
+            st.position, st.velocity, st.angular_velocity, st.force, st.torque, self.rolling_torque, m.mass,
+            m.inv_mass, m.inv_inertia, m.body, st.active, self.reference_position, wp.vec3(*m.gravity),
             float(self.dt), wp.vec3(*lo), wp.vec3(*hi), self.threshold_sq, self.rebuild_flag, self.removed_count,
             self.energy, self.max_displacement_sq, self.max_speed_sq, st.position64, st.velocity64, st.angular_velocity64, self.bond_start,
             self.bond_entries, self.bond_force, self.bond_torque_i, self.bond_torque_j,
@@ -656,7 +656,7 @@ class Simulation:
                 raise DemcalError(f"no free bond slots ({st.n_bonds_used} used + {len(pairs)} new > "
                                   f"{m.bond_capacity}); call ModelBuilder.reserve_bonds(capacity)",
                                   field="bond_capacity")
-            st.write_bonds(st.n_bonds_used, (pairs + idx[0]).astype(np.int32),
+            st.write_bonds(m, st.n_bonds_used, (pairs + idx[0]).astype(np.int32),
                            np.tile(bond_param_row(bond_params), (len(pairs), 1)))
         v = float(np.linalg.norm(blk.velocities, axis=1).max())
         self.speed_limit = max(self.speed_limit, 10.0 * v + 10.0)
@@ -670,7 +670,7 @@ class Simulation:
     def _update_bond_lists(self) -> None:
         """Each sphere's bond list (gather): the integrator sums its bond forces in this order."""
         st = self.state
-        start, entries = _bonds.bond_lists(st.bond_pairs.numpy()[: st.n_bonds_used], self.model.capacity)
+        start, entries = _bonds.bond_lists(self.model.bond_pairs.numpy()[: st.n_bonds_used], self.model.capacity)
         self.bond_start.assign(start)
         buf = np.zeros(len(self.bond_entries), dtype=np.int32)
         buf[: len(entries)] = entries
@@ -732,16 +732,16 @@ class Simulation:
         return self._get(self.state.angular_velocity)
 
     def radii(self) -> np.ndarray:
-        return self._get(self.state.radius)
+        return self._get(self.model.radius)
 
     def masses(self) -> np.ndarray:
-        return self._get(self.state.mass)
+        return self._get(self.model.mass)
 
     def body_ids(self) -> np.ndarray:
-        return self.state.body.numpy()[: self.state.n_used][self._active()].copy()
+        return self.model.body.numpy()[: self.state.n_used][self._active()].copy()
 
     def material_ids(self) -> np.ndarray:
-        return self.state.material.numpy()[: self.state.n_used][self._active()].copy()
+        return self.model.material.numpy()[: self.state.n_used][self._active()].copy()
 
     def forces(self) -> np.ndarray:
         """Contact (+bond) force on each active sphere during the last step, N."""
@@ -773,9 +773,10 @@ class Simulation:
         dt, g = self.dt, np.asarray(self.model.gravity, dtype=np.float64)
         f = st.force.numpy()[:n][act].astype(np.float64)
         tq = st.torque.numpy()[:n][act].astype(np.float64)
-        m = st.mass.numpy()[:n][act].astype(np.float64)
-        inv_m = st.inv_mass.numpy()[:n][act].astype(np.float64)
-        inv_i = st.inv_inertia.numpy()[:n][act].astype(np.float64)
+        mod = self.model
+        m = mod.mass.numpy()[:n][act].astype(np.float64)
+        inv_m = mod.inv_mass.numpy()[:n][act].astype(np.float64)
+        inv_i = mod.inv_inertia.numpy()[:n][act].astype(np.float64)
         v = self._get(st.velocity)
         w = self._get(st.angular_velocity)
         x = self._get(st.position)
@@ -786,7 +787,7 @@ class Simulation:
         w_n = w - 0.5 * dt * tq * inv_i[:, None]
         # moment of inertia of each sphere; a rotation-kinematic one (1/I = 0) counts with its
         # solid-sphere value I = 2/5 m r^2, so its (constant) spin energy is finite
-        r = self._get(st.radius)
+        r = self._get(mod.radius)
         inertia = np.where(inv_i > 0.0, 1.0 / np.where(inv_i > 0.0, inv_i, 1.0), 0.4 * m * r * r)
         out = {"kinetic": float(0.5 * (m * (v_n ** 2).sum(axis=1)).sum()),
                "rotational": float(0.5 * (inertia * (w_n ** 2).sum(axis=1)).sum()),
@@ -817,7 +818,7 @@ class Simulation:
             keep = ii < jj
             ii, jj = ii[keep], jj[keep]
         pos = st.position.numpy()[:n].astype(np.float64)
-        rad = st.radius.numpy()[:n].astype(np.float64)
+        rad = self.model.radius.numpy()[:n].astype(np.float64)
         act = st.active.numpy()[:n] != 0
         d = np.linalg.norm(pos[ii] - pos[jj], axis=1)
         return int(((d < rad[ii] + rad[jj]) & act[ii] & act[jj]).sum())
@@ -858,6 +859,7 @@ class Simulation:
             "settings": {k: getattr(self, k) for k in self.SETTINGS},
         }
         arrays = {f"state_{k}": getattr(st, k).numpy() for k in st.array_names()}
+        arrays.update({f"model_{k}": getattr(m, k).numpy() for k in m.SPHERE_CONSTANTS + m.BOND_CONSTANTS})
         arrays.update({f"sim_{k}": getattr(self, k).numpy() for k in self._SIM_ARRAYS})
         arrays.update({f"pair_{k}": v.numpy() for k, v in L.pair.items()})
         arrays.update({f"wall_{k}": v.numpy() for k, v in L.wall.items() if k != "closest"})   # (scratch)
@@ -893,6 +895,9 @@ class Simulation:
         st, L = sim.state, sim.lists
         for k in st.array_names():
             getattr(st, k).assign(arrays[f"state_{k}"])
+        for k in model.SPHERE_CONSTANTS + model.BOND_CONSTANTS:
+            # (checkpoints of version 1 kept the constants with the state)
+            getattr(model, k).assign(arrays[f"model_{k}"] if f"model_{k}" in arrays else arrays[f"state_{k}"])
         st.n_used, st.n_bonds_used = meta["n_used"], meta["n_bonds_used"]
         for k in cls._SIM_ARRAYS:
             if f"sim_{k}" in arrays:   # (older checkpoints lack the newer ones: they start at zero)

@@ -1,8 +1,22 @@
 """Builder -> Model (parameters) -> State (per-step arrays), the shape of ``warp.sim``.
 
 ``ModelBuilder`` collects materials, interactions, spheres, bonds and walls (numpy, SI);
-``finalize(device)`` returns an immutable :class:`Model` whose ``state()`` creates the
-structure-of-arrays :class:`State` on a Warp device. ``demcal.dem.Simulation`` steps it.
+``finalize(device)`` returns a :class:`Model` whose ``state()`` creates the structure-of-arrays
+:class:`State` on a Warp device. ``demcal.dem.Simulation`` steps it. As in ``warp.sim``, the
+per-sphere and per-bond constants live in the Model, what changes every step in the State.
+
+Per-sphere constants (``Model``, length ``model.capacity``; written at finalize and when
+``Simulation.insert_spheres`` fills reserved slots):
+
+============================  ===================  ==========================================
+name                          dtype                meaning
+============================  ===================  ==========================================
+``radius``                    wp.float32           m
+``mass``, ``inv_mass``        wp.float32           kg, 1/kg (0 for a free slot; inv_mass 0 = kinematic)
+``inv_inertia``               wp.float32           1/(kg m^2), solid sphere 2/5 m r^2 (0 = kinematic spin)
+``material``                  wp.int32             index into ``model.materials``
+``body``                      wp.int32             bonded body id (>= 0) or -1 (free sphere)
+============================  ===================  ==========================================
 
 Particle arrays (``State``, length ``model.capacity``; slots >= ``sim.n_used`` and slots
 with ``active == 0`` are free and must be ignored):
@@ -15,11 +29,6 @@ name                          dtype                meaning
 ``angular_velocity``          wp.vec3              rad/s
 ``force``                     wp.vec3              N, reset to 0 each step, contacts add
 ``torque``                    wp.vec3              N m, reset to 0 each step
-``radius``                    wp.float32           m
-``mass``, ``inv_mass``        wp.float32           kg, 1/kg (0 for a free slot)
-``inv_inertia``               wp.float32           1/(kg m^2), solid sphere 2/5 m r^2
-``material``                  wp.int32             index into ``model.materials``
-``body``                      wp.int32             bonded body id (>= 0) or -1 (free sphere)
 ``active``                    wp.int32             1 active, 0 free/removed slot
 ============================  ===================  ==========================================
 
@@ -29,21 +38,14 @@ otherwise): the integrator advances them in float64 and rounds them into the flo
 and the bond kernel takes its relative motion from them, so a rigidly moving leaf stores bond
 forces at float64 rounding (float32 velocities alone leave a random walk ~1e-7 |v| per step).
 A float32 value written from outside (insertion, a prescribed velocity) differs from the
-rounded float64 copy and is adopted, once per step before the bond kernel and the integrator
-(``demcal.dem.bonds.sync_kinematics64``); write the float32 arrays between steps, not inside one.
+rounded float64 copy and is adopted, once per step by the contact kernel (the first of a step);
+write the float32 arrays between steps, not inside one.
 
-Bond arrays (length ``model.bond_capacity``; slots >= ``sim.n_bonds_used`` are unused). The
-parallel-bond kernel ``demcal.dem.bonds.accumulate_bond_forces(sim)`` is called once per step
-after the force reset and the contact forces, before integration; it may READ ``position``,
-``velocity``, ``angular_velocity``, ``radius``, ``active`` and ``sim.dt``, and READ/WRITE:
+Bonds (length ``model.bond_capacity``; slots >= ``sim.n_bonds_used`` are unused). Constants in
+the Model:
 
 ============================  ===================  ==========================================
 ``bond_pairs``                wp.vec2i, (B,)       global sphere indices i, j
-``bond_active``               wp.int32, (B,)       1 intact, 0 broken or unused
-``bond_normal_force``         wp.vec3              accumulated normal force on i, N
-``bond_shear_force``          wp.vec3              accumulated shear force on i, N
-``bond_twist_moment``         wp.vec3              accumulated twisting moment on i, N m
-``bond_bend_moment``          wp.vec3              accumulated bending moment on i, N m
 ``bond_normal_stiffness``     wp.float32           Sn, N/m^3
 ``bond_shear_stiffness``      wp.float32           St, N/m^3
 ``bond_critical_normal_stress``  wp.float32        Pa
@@ -52,9 +54,21 @@ after the force reset and the contact forces, before integration; it may READ ``
 ``bond_length``               wp.float32           centre distance when bonded, m
 ============================  ===================  ==========================================
 
-and ADDS (``wp.atomic_add``) the bond forces/torques into ``force`` and ``torque`` (i gets +,
-j gets the reaction). Hertz-Mindlin contacts between two spheres of the same body
-(``body[i] == body[j] >= 0``) are skipped unless ``Simulation(same_body_contacts=True)``.
+and the state of each bond in the State (the parallel-bond kernel of ``demcal.dem.bonds``,
+between the contact forces and the integration, READ/WRITEs them):
+
+============================  ===================  ==========================================
+``bond_active``               wp.int32, (B,)       1 intact, 0 broken or unused
+``bond_normal_force``         wp.vec3              accumulated normal force on i, N
+``bond_shear_force``          wp.vec3              accumulated shear force on i, N
+``bond_twist_moment``         wp.vec3              accumulated twisting moment on i, N m
+``bond_bend_moment``          wp.vec3              accumulated bending moment on i, N m
+============================  ===================  ==========================================
+
+Each bond adds its force/torque to i and the reaction to j (scatter) or writes them per bond
+for the integrator to sum per sphere (gather). Hertz-Mindlin contacts between two spheres of
+the same body (``body[i] == body[j] >= 0``) are skipped unless
+``Simulation(same_body_contacts=True)``.
 """
 
 from __future__ import annotations
@@ -269,7 +283,8 @@ def pair_table(materials: list[Material], interactions: dict[tuple[int, int], In
 
 
 class Model:
-    """Immutable model parameters on a device; ``state()`` creates a fresh :class:`State`."""
+    """Model parameters and per-sphere and per-bond constants on a device; ``state()`` creates a fresh
+    :class:`State` (the per-step arrays)."""
 
     def __init__(self, builder: ModelBuilder, device: str = "cpu"):
         wp.init()
@@ -332,6 +347,54 @@ class Model:
         self.wall_mesh_ids = wp.array(np.array([m.id for m in self.wall_meshes] or [0], dtype=np.uint64),
                                       dtype=wp.uint64, device=d)
         self.wall_face_offset = i32(topo.wall_face_start)
+        # per-sphere and per-bond constants (warp.sim keeps them in its Model too)
+        cap, bcap = self.capacity, max(self.bond_capacity, 1)
+        zf = lambda n: wp.zeros(n, dtype=wp.float32, device=d)  # noqa: E731
+        self.radius, self.mass, self.inv_mass, self.inv_inertia = zf(cap), zf(cap), zf(cap), zf(cap)
+        self.material = wp.zeros(cap, dtype=wp.int32, device=d)
+        self.body = wp.full(cap, -1, dtype=wp.int32, device=d)
+        self.bond_pairs = wp.zeros(bcap, dtype=wp.vec2i, device=d)
+        (self.bond_normal_stiffness, self.bond_shear_stiffness, self.bond_critical_normal_stress,
+         self.bond_critical_shear_stress, self.bond_radius, self.bond_length) = (zf(bcap) for _ in range(6))
+        if n0:
+            self.write_sphere_constants(0, self.initial)
+        if len(self.bond_pairs_initial):
+            self.write_bond_constants(0, self.bond_pairs_initial, self.bond_params_initial, self.initial.positions)
+
+    # per-sphere constants: the names of the capacity-long arrays (checkpoints)
+    SPHERE_CONSTANTS = ("radius", "mass", "inv_mass", "inv_inertia", "material", "body")
+    BOND_CONSTANTS = ("bond_pairs", "bond_normal_stiffness", "bond_shear_stiffness", "bond_critical_normal_stress",
+                      "bond_critical_shear_stress", "bond_radius", "bond_length")
+
+    def write_sphere_constants(self, start: int, blk: SphereBlock) -> None:
+        """Radius, mass, inertia, material and body of a block of spheres in slots start..
+        (numpy round trip; insertion is rare)."""
+        sl = slice(start, start + len(blk.radii))
+        dens = np.array([m.density for m in self.materials])[blk.material]
+        # solid sphere: m = 4/3 pi r^3 rho, I = 2/5 m r^2
+        mass = 4.0 / 3.0 * math.pi * blk.radii ** 3 * dens
+        inertia = 0.4 * mass * blk.radii ** 2
+        _put(self.radius, sl, blk.radii)
+        _put(self.mass, sl, mass)
+        _put(self.inv_mass, sl, 1.0 / mass)
+        _put(self.inv_inertia, sl, 1.0 / inertia)
+        _put(self.material, sl, blk.material, np.int32)
+        _put(self.body, sl, blk.body_ids, np.int32)
+
+    def write_bond_constants(self, start: int, pairs: np.ndarray, params: np.ndarray, positions: np.ndarray) -> None:
+        """Pairs and parameters (rows of bond_param_row) of bonds in slots start..; the bond length
+        and radius from the spheres' positions (all spheres, by slot) and radii."""
+        sl = slice(start, start + len(pairs))
+        pos = np.asarray(positions, dtype=np.float64)
+        rad = self.radius.numpy().astype(np.float64)
+        i, j = pairs[:, 0], pairs[:, 1]
+        _put(self.bond_pairs, sl, pairs, np.int32)
+        _put(self.bond_normal_stiffness, sl, params[:, 0])
+        _put(self.bond_shear_stiffness, sl, params[:, 1])
+        _put(self.bond_critical_normal_stress, sl, params[:, 2])
+        _put(self.bond_critical_shear_stress, sl, params[:, 3])
+        _put(self.bond_radius, sl, np.minimum(rad[i], rad[j]) * params[:, 4])
+        _put(self.bond_length, sl, np.linalg.norm(pos[i] - pos[j], axis=1))
 
     def _check_interactions(self) -> None:
         used = set(int(m) for m in np.unique(self.initial.material))
@@ -364,6 +427,12 @@ class Model:
         return State.from_model(self)
 
 
+def _put(arr, sl: slice, values, dtype=np.float32) -> None:
+    a = arr.numpy()
+    a[sl] = np.asarray(values).astype(dtype)
+    arr.assign(a)
+
+
 @dataclass
 class State:
     """Per-step arrays on the model's device (see the module docstring for names and dtypes)."""
@@ -373,25 +442,12 @@ class State:
     angular_velocity: wp.array
     force: wp.array
     torque: wp.array
-    radius: wp.array
-    mass: wp.array
-    inv_mass: wp.array
-    inv_inertia: wp.array
-    material: wp.array
-    body: wp.array
     active: wp.array
-    bond_pairs: wp.array
     bond_active: wp.array
     bond_normal_force: wp.array
     bond_shear_force: wp.array
     bond_twist_moment: wp.array
     bond_bend_moment: wp.array
-    bond_normal_stiffness: wp.array
-    bond_shear_stiffness: wp.array
-    bond_critical_normal_stress: wp.array
-    bond_critical_shear_stress: wp.array
-    bond_radius: wp.array
-    bond_length: wp.array
     position64: wp.array = None
     velocity64: wp.array = None
     angular_velocity64: wp.array = None
@@ -403,17 +459,11 @@ class State:
     @classmethod
     def from_model(cls, model: Model) -> "State":
         d, cap, bcap = model.device, model.capacity, max(model.bond_capacity, 1)
-        z3 = lambda n: wp.zeros(n, dtype=wp.vec3, device=d)
-        zf = lambda n: wp.zeros(n, dtype=wp.float32, device=d)
-        zi = lambda n: wp.zeros(n, dtype=wp.int32, device=d)
+        z3 = lambda n: wp.zeros(n, dtype=wp.vec3, device=d)  # noqa: E731
         st = cls(position=z3(cap), velocity=z3(cap), angular_velocity=z3(cap), force=z3(cap), torque=z3(cap),
-                 radius=zf(cap), mass=zf(cap), inv_mass=zf(cap), inv_inertia=zf(cap), material=zi(cap),
-                 body=wp.full(cap, -1, dtype=wp.int32, device=d), active=zi(cap),
-                 bond_pairs=wp.zeros(bcap, dtype=wp.vec2i, device=d), bond_active=zi(bcap),
+                 active=wp.zeros(cap, dtype=wp.int32, device=d), bond_active=wp.zeros(bcap, dtype=wp.int32, device=d),
                  bond_normal_force=z3(bcap), bond_shear_force=z3(bcap), bond_twist_moment=z3(bcap),
-                 bond_bend_moment=z3(bcap), bond_normal_stiffness=zf(bcap), bond_shear_stiffness=zf(bcap),
-                 bond_critical_normal_stress=zf(bcap), bond_critical_shear_stress=zf(bcap),
-                 bond_radius=zf(bcap), bond_length=zf(bcap))
+                 bond_bend_moment=z3(bcap))
         # float64 kinematics for bonded models (see the module docstring); a dummy slot otherwise
         st.kinematics64 = model.bond_capacity > 0
         cap64 = cap if st.kinematics64 else 1
@@ -423,65 +473,35 @@ class State:
         if len(blk.radii):
             st.write_spheres(model, 0, blk)
         if len(model.bond_pairs_initial):
-            st.write_bonds(0, model.bond_pairs_initial, model.bond_params_initial)
+            st.write_bonds(model, 0, model.bond_pairs_initial, model.bond_params_initial)
         return st
 
     def write_spheres(self, model: Model, start: int, blk: SphereBlock) -> np.ndarray:
-        """Write a block of spheres into slots start.. (numpy round trip; insertion is rare)."""
+        """Write a block of spheres into slots start..: their kinematics here, their constants in the model."""
         n = len(blk.radii)
         stop = start + n
-        dens = np.array([m.density for m in model.materials])[blk.material]
-        # solid sphere: m = 4/3 pi r^3 rho, I = 2/5 m r^2
-        mass = 4.0 / 3.0 * math.pi * blk.radii ** 3 * dens
-        inertia = 0.4 * mass * blk.radii ** 2
         sl = slice(start, stop)
-
-        def put(arr, values, dtype=np.float32):
-            a = arr.numpy()
-            a[sl] = values.astype(dtype)
-            arr.assign(a)
-
-        put(self.position, blk.positions)
-        put(self.velocity, blk.velocities)
-        put(self.angular_velocity, blk.angular_velocities)
+        _put(self.position, sl, blk.positions)
+        _put(self.velocity, sl, blk.velocities)
+        _put(self.angular_velocity, sl, blk.angular_velocities)
         if self.kinematics64:
-            put(self.position64, blk.positions, np.float64)
-            put(self.velocity64, blk.velocities, np.float64)
-            put(self.angular_velocity64, blk.angular_velocities, np.float64)
-        put(self.radius, blk.radii)
-        put(self.mass, mass)
-        put(self.inv_mass, 1.0 / mass)
-        put(self.inv_inertia, 1.0 / inertia)
-        put(self.material, blk.material, np.int32)
-        put(self.body, blk.body_ids, np.int32)
-        put(self.active, np.ones(n), np.int32)
+            _put(self.position64, sl, blk.positions, np.float64)
+            _put(self.velocity64, sl, blk.velocities, np.float64)
+            _put(self.angular_velocity64, sl, blk.angular_velocities, np.float64)
+        _put(self.active, sl, np.ones(n), np.int32)
+        model.write_sphere_constants(start, blk)
         self.n_used = max(self.n_used, stop)
         return np.arange(start, stop)
 
-    def write_bonds(self, start: int, pairs: np.ndarray, params: np.ndarray) -> np.ndarray:
-        """Write bonds (global sphere pairs, rows of bond_param_row) into bond slots start.."""
+    def write_bonds(self, model: Model, start: int, pairs: np.ndarray, params: np.ndarray) -> np.ndarray:
+        """Write bonds (global sphere pairs, rows of bond_param_row) into bond slots start..: intact and
+        unloaded here, their constants in the model."""
         n = len(pairs)
         sl = slice(start, start + n)
-        pos = self.position.numpy().astype(np.float64)
-        rad = self.radius.numpy().astype(np.float64)
-        i, j = pairs[:, 0], pairs[:, 1]
-
-        def put(arr, values, dtype=np.float32):
-            a = arr.numpy()
-            a[sl] = values.astype(dtype)
-            arr.assign(a)
-
-        put(self.bond_pairs, pairs, np.int32)
-        put(self.bond_active, np.ones(n), np.int32)
-        zeros = np.zeros((n, 3))
+        _put(self.bond_active, sl, np.ones(n), np.int32)
         for arr in (self.bond_normal_force, self.bond_shear_force, self.bond_twist_moment, self.bond_bend_moment):
-            put(arr, zeros)
-        put(self.bond_normal_stiffness, params[:, 0])
-        put(self.bond_shear_stiffness, params[:, 1])
-        put(self.bond_critical_normal_stress, params[:, 2])
-        put(self.bond_critical_shear_stress, params[:, 3])
-        put(self.bond_radius, np.minimum(rad[i], rad[j]) * params[:, 4])
-        put(self.bond_length, np.linalg.norm(pos[i] - pos[j], axis=1))
+            _put(arr, sl, np.zeros((n, 3)))
+        model.write_bond_constants(start, pairs, params, self.position.numpy())
         self.n_bonds_used = max(self.n_bonds_used, start + n)
         return np.arange(start, start + n)
 
