@@ -41,6 +41,7 @@ import functools
 
 import warp as wp
 
+from demcal.dem.state import PAIR_PARAMETERS
 from demcal.dem.walls import face_closest_feature
 
 # forward kernels only: no adjoint code to compile
@@ -364,10 +365,8 @@ def contact_kernel(rolling: int, track_energy: bool, gather: bool, kinematics64:
         vert_faces: wp.array(dtype=wp.int32), coplanar_start: wp.array(dtype=wp.int32),
         coplanar_faces: wp.array(dtype=wp.int32), wall_material: wp.array(dtype=wp.int32),
         wall_offset: wp.array(dtype=wp.vec3), wall_velocity: wp.array(dtype=wp.vec3),
-        # material pair tables
-        pair_youngs: wp.array(dtype=wp.float32), pair_shear_modulus: wp.array(dtype=wp.float32),
-        pair_damping: wp.array(dtype=wp.float32), pair_damping_tangential: wp.array(dtype=wp.float32),
-        pair_friction: wp.array(dtype=wp.float32), pair_rolling: wp.array(dtype=wp.float32), n_materials: int,
+        # material pair table: E*, G*, damping prefactors (normal, tangential), mu_s, mu_r
+        pair_parameters: wp.array(dtype=PAIR_PARAMETERS), n_materials: int,
         dt: wp.float32, rolling_damping_ratio: wp.float32,
         # outputs
         force: wp.array(dtype=wp.vec3), torque: wp.array(dtype=wp.vec3), rolling_torque: wp.array(dtype=wp.float32),
@@ -464,10 +463,10 @@ def contact_kernel(rolling: int, track_energy: bool, gather: bool, kinematics64:
                 imb = inv_mi
                 iia = inv_ij
                 iib = inv_ii
+            pp = pair_parameters[idx]
             f, ta, tb, roll_a, roll_b, s, mk, es, dn, dtn, dr = sphere_pair(
-                d, dist, rsum, ra, rb, va, vb, wa, wb, ma, mb, ima, imb, iia, iib, pair_youngs[idx],
-                pair_shear_modulus[idx], pair_damping[idx], pair_damping_tangential[idx], pair_friction[idx],
-                pair_rolling[idx], pair_shear[slot], m_in, dt, rolling_damping_ratio)
+                d, dist, rsum, ra, rb, va, vb, wa, wb, ma, mb, ima, imb, iia, iib, pp[0], pp[1], pp[2], pp[3], pp[4],
+                pp[5], pair_shear[slot], m_in, dt, rolling_damping_ratio)
             pair_shear[slot] = s
             if wp.static(ROLL == ROLLING_TYPE_C):
                 pair_roll[slot] = mk
@@ -545,19 +544,17 @@ def contact_kernel(rolling: int, track_energy: bool, gather: bool, kinematics64:
                             break
                 ai = dist
                 v_rel = vi - wp.cross(wi, n) * ai - wall_velocity[w]
-                idx = mat_i + wall_material[w]
-                fn, ft, s, fn_abs, es, dn, dtn = hertz_mindlin(n, delta, v_rel, ri, mi, pair_youngs[idx],
-                                                               pair_shear_modulus[idx], pair_damping[idx],
-                                                               pair_damping_tangential[idx], pair_friction[idx],
-                                                               s_in, dt, wp.static(TRACK))
+                pp = pair_parameters[mat_i + wall_material[w]]
+                fn, ft, s, fn_abs, es, dn, dtn = hertz_mindlin(n, delta, v_rel, ri, mi, pp[0], pp[1], pp[2], pp[3],
+                                                               pp[4], s_in, dt, wp.static(TRACK))
                 wall_shear[slot] = s
                 f = fn * n + ft
                 ti = -ai * wp.cross(n, ft)
-                mu_r = pair_rolling[idx]
+                mu_r = pp[5]
                 if wp.static(ROLL == ROLLING_TYPE_A):
                     roll_i += mu_r * fn_abs * ai
                 if wp.static(ROLL == ROLLING_TYPE_C):
-                    sn = wp.float32(2.0) * pair_youngs[idx] * wp.sqrt(ri * delta)
+                    sn = wp.float32(2.0) * pp[0] * wp.sqrt(ri * delta)
                     inv_ii_c = inverse_inertia_about_contact(inv_ii, mi, ai)
                     tau, mk, dr = rolling_type_c(n, wi, m_in, sn, ri, fn_abs, mu_r,
                                                  effective_inertia(inv_ii_c, wp.float32(0.0)),
@@ -567,7 +564,7 @@ def contact_kernel(rolling: int, track_energy: bool, gather: bool, kinematics64:
                     d_r += dr
                 if wp.static(ROLL == ROLLING_CDT):
                     # LIGGGHTS against a wall: r_roll = R_i - d/2, elastic force kn d with R* = R_i
-                    fn_el = wp.float32(1.3333334) * pair_youngs[idx] * wp.sqrt(ri * delta) * delta
+                    fn_el = wp.float32(1.3333334) * pp[0] * wp.sqrt(ri * delta) * delta
                     tau = rolling_cdt(n, wi, fn_el, ri - wp.float32(0.5) * delta, mu_r, inv_ii, dt, wp.static(CAP))
                     ti = ti + tau
                     if wp.static(TRACK != 0):

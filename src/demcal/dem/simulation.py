@@ -442,8 +442,7 @@ class Simulation:
             m.wall_vertices, m.wall_faces, m.wall_barycentric, m.wall_face_wall, m.wall_face_edges, m.wall_edge_start,
             m.wall_edge_faces, m.wall_vertex_start, m.wall_vertex_faces, m.wall_coplanar_start,
             m.wall_coplanar_faces, m.wall_material, self.wall_offset, self.wall_velocity,
-            m.pair_youngs, m.pair_shear, m.pair_damping, m.pair_damping_tangential, m.pair_friction, m.pair_rolling,
-            m.n_materials, float(self.dt), self.rolling_damping_ratio,
+            m.pair_parameters, m.n_materials, float(self.dt), self.rolling_damping_ratio,
             st.force, st.torque, self.rolling_torque, self.wall_force, self.energy, self.max_overlap_ratio], **rec))
         gather_bonds = cfg["bonds"] and cfg["gather"]
         if cfg["bonds"]:

@@ -263,6 +263,10 @@ class PairTable:
     defined: np.ndarray    # bool
 
 
+# E*, G*, normal damping prefactor, tangential damping prefactor, mu_s, mu_r of a material pair
+PAIR_PARAMETERS = wp.types.vector(length=6, dtype=wp.float32)
+
+
 def pair_table(materials: list[Material], interactions: dict[tuple[int, int], Interaction]) -> PairTable:
     n = len(materials)
     E, G, D, MU, MR = (np.zeros((n, n)) for _ in range(5))
@@ -321,6 +325,11 @@ class Model:
         self.pair_damping_tangential = f32(self.pairs.damping_tangential)
         self.pair_friction = f32(self.pairs.friction)
         self.pair_rolling = f32(self.pairs.rolling)
+        # the same six per material pair side by side (one load per contact in the contact kernel)
+        self.pair_parameters = wp.array(np.column_stack([self.pairs.youngs, self.pairs.shear, self.pairs.damping,
+                                                         self.pairs.damping_tangential, self.pairs.friction,
+                                                         self.pairs.rolling]).astype(np.float32),
+                                        dtype=PAIR_PARAMETERS, device=d)
         topo = self.topology
         self.n_walls = len(self.walls)
         self.wall_material = i32([self.material_index[w.material] for w in self.walls] or [0])
