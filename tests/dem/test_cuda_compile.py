@@ -36,7 +36,7 @@ def test_gpu_kernels_fit_the_register_budget(tmp_path):
         "contact, type C, all options": contact.contact_kernel(contact.ROLLING_TYPE_C, True, True, True, True, True, True),
         "contact, cdt, all options": contact.contact_kernel(contact.ROLLING_CDT, True, True, True, True, True, True),
         "bonds, gather, damped": bonds.bond_kernel(True, True, True),
-        "integrate, all options": contact.integrate_kernel(True, True, True, True, True),
+        "integrate, all options": contact.integrate_kernel(True, True, True, True, True, True),
     }
     counts = {}
     for name, kernel in gpu_kernels.items():

@@ -30,8 +30,8 @@ def engine_modules() -> dict[str, object]:
     out["contact_gather_A_lean"] = contact.contact_kernel(contact.ROLLING_TYPE_A, False, True, False, False).module
     out["contact_gather_none_lean"] = contact.contact_kernel(contact.ROLLING_NONE, False, True, False, False).module
     out["contact_scatter_A"] = contact.contact_kernel(contact.ROLLING_TYPE_A, False, False, True, False).module
-    out["integrate_all"] = contact.integrate_kernel(True, True, True, True, True).module
-    out["integrate_lean"] = contact.integrate_kernel(False, False, False, False, False).module
+    out["integrate_all"] = contact.integrate_kernel(True, True, True, True, True, True).module
+    out["integrate_lean"] = contact.integrate_kernel(False, False, False, False, False, False).module
     out["bonds_gather_damped"] = bonds.bond_kernel(True, True, True).module
     out["bonds_scatter"] = bonds.bond_kernel(True, False, False).module
     return out

@@ -642,21 +642,23 @@ def cundall_local_damping(f: wp.vec3, v: wp.vec3, alpha: wp.float32) -> wp.vec3:
 
 @functools.lru_cache(maxsize=None)
 def integrate_kernel(rolling_type_a: bool, track_energy: bool, kinematics64: bool, local_damping: bool,
-                     bond_gather: bool):
+                     bond_gather: bool, record_motion: bool = True):
     """The integrator specialised for one configuration (see ``contact_kernel``).
 
     rolling_type_a: apply the type A rolling torque against each sphere's spin; kinematics64: advance
     the float64 state (bonded models) and round it into the float32 arrays; local_damping: Cundall
     local damping of bonded spheres (the unbalanced force: contacts, bonds and gravity);
     bond_gather: add each sphere's bond forces from the per-bond results (its bond list), else the
-    bond kernel has added them into ``force``/``torque``. Every configuration records the largest
-    squared displacement from the reference positions and the largest squared speed.
+    bond kernel has added them into ``force``/``torque``; record_motion: record the largest squared
+    displacement from the reference positions and the largest squared speed (batched stepping needs
+    them; a check after every step does not).
     """
     ROLL_A = bool(rolling_type_a)
     TRACK = bool(track_energy)
     K64 = bool(kinematics64)
     LOCAL = bool(local_damping)
     BONDS = bool(bond_gather)
+    RECORD = bool(record_motion)
 
     @wp.kernel(enable_backward=False, module="unique")
     def integrate(
@@ -764,9 +766,10 @@ def integrate_kernel(rolling_type_a: bool, track_energy: bool, kinematics64: boo
             disp2 = wp.length_sq(x - reference_position[i])
             if disp2 > rebuild_threshold_sq[0]:
                 rebuild_flag[0] = 1
-            # the motion a batch of steps without host checks must stay within (see Simulation.step)
-            wp.atomic_max(max_displacement_sq, 0, disp2)
-            wp.atomic_max(max_speed_sq, 0, wp.length_sq(v))
+            if wp.static(RECORD):
+                # the motion a batch of steps without host checks must stay within (see Simulation.step)
+                wp.atomic_max(max_displacement_sq, 0, disp2)
+                wp.atomic_max(max_speed_sq, 0, wp.length_sq(v))
 
     return integrate
 

@@ -56,8 +56,8 @@ class BatchRecord:
     """The last batch of steps between two host checks (``Simulation.last_batch``)."""
 
     steps: int
-    max_displacement: float   # m, largest displacement of a sphere since the last neighbour build
-    max_speed: float          # m/s, largest speed in the batch (batched mode; since the build otherwise)
+    max_displacement: float   # m, largest displacement of a sphere since the last neighbour build (batched mode)
+    max_speed: float          # m/s, largest speed in the batch (batched mode)
     skin: float               # m; a list stays valid while 2 x displacement <= skin (pairs)
 
 
@@ -450,7 +450,7 @@ class Simulation:
             out.append(wp.launch(bk, dim=int(st.n_bonds_used), inputs=_bonds.bond_kernel_inputs(
                 self, (self.bond_force, self.bond_torque_i, self.bond_torque_j)), **self._launch_dims(st.n_bonds_used)))
         ik = contact.integrate_kernel(cfg["rolling"] == contact.ROLLING_TYPE_A, cfg["track_energy"],
-                                      cfg["kinematics64"], self.bond_local_damping > 0.0, gather_bonds)
+                                      cfg["kinematics64"], self.bond_local_damping > 0.0, gather_bonds, self.batched)
         out.append(wp.launch(ik, dim=n, inputs=[
             st.position, st.velocity, st.angular_velocity, st.force, st.torque, self.rolling_torque, m.mass,
             m.inv_mass, m.inv_inertia, m.body, st.active, self.reference_position, wp.vec3(*m.gravity),
