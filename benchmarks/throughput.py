@@ -16,6 +16,7 @@ Each N runs in its own subprocess so its peak memory (ru_maxrss) is its own; the
 ``--warmup`` steps (kernel compile, first neighbour build) are not timed.
 
     python benchmarks/throughput.py --sizes 10000 50000 200000 --steps 1000 --device cpu
+    python benchmarks/throughput.py --baseline-src ../engine-base/src --repeats 3   # old vs new, one run
 
 prints one JSON document: per N the particle-steps per second (wall clock, and per CPU
 second of the process: on a shared machine the latter counts only the time the benchmark
@@ -204,16 +205,54 @@ def run_one_bonded(n: int, steps: int, warmup: int, device: str) -> dict:
         "n_spheres": int(sim.n_active), "n_bonds": int(sim.bond_count()), "broken_bonds": int(sim.broken_bond_count()),
         "steps": steps, "warmup_steps": warmup, "dt_s": sim.dt, "wall_time_s": wall, "build_time_s": t_build,
         "particle_steps_per_s": rate, "time_per_particle_step_s": 1.0 / rate, "cpu_time_s": cpu,
-        "particle_steps_per_cpu_s": cpu_rate, "skin_factor": sim.skin_factor, "neighbour_builds": sim.lists.builds,
+        "particle_steps_per_cpu_s": cpu_rate, "skin_factor": getattr(sim, "skin_factor", None),
+        "neighbour_builds": sim.lists.builds,
         "peak_rss_bytes": int(rss_peak),
     }
 
 
-def run_in_subprocess(n: int, steps: int, warmup: int, device: str, bonded: bool = False) -> dict:
+def run_in_subprocess(n: int, steps: int, warmup: int, device: str, bonded: bool = False,
+                      src: str | None = None) -> dict:
+    """One bed in a fresh process; ``src``: the demcal sources to run (another checkout's ``src``)."""
     cmd = [sys.executable, os.path.abspath(__file__), "--worker", str(n), "--steps", str(steps),
            "--warmup", str(warmup), "--device", device] + (["--worker-bonded"] if bonded else [])
-    out = subprocess.run(cmd, check=True, capture_output=True, text=True)
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [src, os.environ.get("PYTHONPATH")])))
+    out = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env if src else None)
     return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def compare_with_baseline(args) -> dict:
+    """This tree and a baseline checkout, alternately, ``--repeats`` times per size and case."""
+    rows = []
+    for n in args.sizes:
+        steps = args.steps_large if (args.steps_large and n >= 100_000) else args.steps
+        for bonded in ((False,) if args.no_bonded else (False, True)):
+            runs = {"this": [], "baseline": []}
+            for _ in range(args.repeats):
+                runs["this"].append(run_in_subprocess(n, steps, args.warmup, args.device, bonded))
+                runs["baseline"].append(run_in_subprocess(n, steps, args.warmup, args.device, bonded,
+                                                          src=args.baseline_src))
+            row = {"n_spheres": n, "case": "bonded leaf bed" if bonded else "plain bed", "steps": steps}
+            for tree, rs in runs.items():
+                for key in ("particle_steps_per_s", "particle_steps_per_cpu_s"):
+                    vals = [r[key] for r in rs]
+                    row[f"{tree}_{key}_all"] = vals
+                    row[f"{tree}_{key}_median"] = float(np.median(vals))
+            for key in ("particle_steps_per_s", "particle_steps_per_cpu_s"):
+                row[f"ratio_of_medians_{key}"] = row[f"this_{key}_median"] / row[f"baseline_{key}_median"]
+            rows.append(row)
+            print(f"# N={n} {row['case']}: this {row['this_particle_steps_per_cpu_s_median'] / 1e6:.2f}, baseline "
+                  f"{row['baseline_particle_steps_per_cpu_s_median'] / 1e6:.2f} M per CPU second (ratio "
+                  f"{row['ratio_of_medians_particle_steps_per_cpu_s']:.3f}); wall ratio "
+                  f"{row['ratio_of_medians_particle_steps_per_s']:.3f}", file=sys.stderr)
+    for n in args.sizes:   # bonded over plain, per tree, in CPU time
+        pair = [r for r in rows if r["n_spheres"] == n]
+        if len(pair) == 2:
+            for tree in ("this", "baseline"):
+                pair[1][f"{tree}_bonded_over_plain_cpu_rate"] = (pair[1][f"{tree}_particle_steps_per_cpu_s_median"]
+                                                                / pair[0][f"{tree}_particle_steps_per_cpu_s_median"])
+    return {"benchmark": "demcal settling bed, this tree vs a baseline", "baseline_src": args.baseline_src,
+            "repeats": args.repeats, "machine": machine_info(), "results": rows}
 
 
 def growth(results: list[dict]) -> dict | None:
@@ -241,6 +280,9 @@ def parse_args(argv=None):
     p.add_argument("--warmup", type=int, default=300, help="untimed steps first (compile, first neighbour build)")
     p.add_argument("--device", default="cpu", help='"cpu" or "cuda"')
     p.add_argument("--no-bonded", action="store_true", help="skip the bonded leaf bed beside each plain bed")
+    p.add_argument("--baseline-src", default=None,
+                   help="another checkout's src directory: run it and this tree alternately and compare")
+    p.add_argument("--repeats", type=int, default=3, help="with --baseline-src: runs per tree, size and case")
     p.add_argument("--worker", type=int, default=None, help=argparse.SUPPRESS)
     p.add_argument("--worker-bonded", action="store_true", help=argparse.SUPPRESS)
     return p.parse_args(argv)
@@ -253,6 +295,9 @@ def main(argv=None) -> int:
         with contextlib.redirect_stdout(sys.stderr):  # stdout carries only the JSON line
             out = run(args.worker, args.steps, args.warmup, args.device)
         print(json.dumps(out))
+        return 0
+    if args.baseline_src:
+        print(json.dumps(compare_with_baseline(args), indent=2))
         return 0
     results, bonded = [], []
     for n in args.sizes:
