@@ -858,7 +858,9 @@ class Simulation:
             "settings": {k: getattr(self, k) for k in self.SETTINGS},
         }
         arrays = {f"state_{k}": getattr(st, k).numpy() for k in st.array_names()}
-        arrays.update({f"model_{k}": getattr(m, k).numpy() for k in m.SPHERE_CONSTANTS + m.BOND_CONSTANTS})
+        # the per-sphere and per-bond constants keep their file names of version 1 (readers such as
+        # demcal.measure take the spheres from state_position, state_radius and state_active)
+        arrays.update({f"state_{k}": getattr(m, k).numpy() for k in m.SPHERE_CONSTANTS + m.BOND_CONSTANTS})
         arrays.update({f"sim_{k}": getattr(self, k).numpy() for k in self._SIM_ARRAYS})
         arrays.update({f"pair_{k}": v.numpy() for k, v in L.pair.items()})
         arrays.update({f"wall_{k}": v.numpy() for k, v in L.wall.items() if k != "closest"})   # (scratch)
@@ -895,8 +897,7 @@ class Simulation:
         for k in st.array_names():
             getattr(st, k).assign(arrays[f"state_{k}"])
         for k in model.SPHERE_CONSTANTS + model.BOND_CONSTANTS:
-            # (checkpoints of version 1 kept the constants with the state)
-            getattr(model, k).assign(arrays[f"model_{k}"] if f"model_{k}" in arrays else arrays[f"state_{k}"])
+            getattr(model, k).assign(arrays[f"state_{k}"])
         st.n_used, st.n_bonds_used = meta["n_used"], meta["n_bonds_used"]
         for k in cls._SIM_ARRAYS:
             if f"sim_{k}" in arrays:   # (older checkpoints lack the newer ones: they start at zero)
