@@ -50,11 +50,11 @@ def prescribe(sim: Simulation, index: int, velocity=None, angular_velocity=None,
     """Make a sphere kinematic: zero inverse mass/inertia keeps its (set) velocity constant (gravity 0)."""
     st = sim.state
     if translate:
-        a = st.inv_mass.numpy(); a[index] = 0.0; st.inv_mass.assign(a)
+        a = sim.model.inv_mass.numpy(); a[index] = 0.0; sim.model.inv_mass.assign(a)
         if velocity is not None:
             v = st.velocity.numpy(); v[index] = velocity; st.velocity.assign(v)
     if rotate:
-        a = st.inv_inertia.numpy(); a[index] = 0.0; st.inv_inertia.assign(a)
+        a = sim.model.inv_inertia.numpy(); a[index] = 0.0; sim.model.inv_inertia.assign(a)
         if angular_velocity is not None:
             w = st.angular_velocity.numpy(); w[index] = angular_velocity; st.angular_velocity.assign(w)
 
@@ -293,7 +293,7 @@ def test_rigidly_spinning_leaf_stores_no_bond_force():
         worst = max(worst, float(f))
     st = sim.state
     nb = st.n_bonds_used
-    k_n = float(st.bond_normal_stiffness.numpy()[0]) * math.pi * float(st.bond_radius.numpy()[0]) ** 2
+    k_n = float(sim.model.bond_normal_stiffness.numpy()[0]) * math.pi * float(sim.model.bond_radius.numpy()[0]) ** 2
     rho = np.linalg.norm(st.extra["rigid_body_frame"][0].numpy(), axis=1).max()
     noise32 = k_n * float(np.finfo(np.float32).eps) * omega * rho * sim.dt * math.sqrt(n_done)
     print(f"objectivity: {n_done} steps, rotation {omega * n_done * sim.dt:.1f} rad, max bond force "
@@ -308,52 +308,26 @@ def test_rigidly_spinning_leaf_stores_no_bond_force():
 
 
 # ---------------------------------------------------------------------------------------------- a leaf is a leaf
-@wp.kernel
-def _hold_kernel(index: wp.array(dtype=wp.int32), gravity: wp.vec3, dt: float,
-                 velocity: wp.array(dtype=wp.vec3), angular_velocity: wp.array(dtype=wp.vec3)):
-    k = wp.tid()
-    i = index[k]
-    # a kinematic sphere (zero inverse mass) keeps its velocity and gets no gravity: hold it at rest
-    velocity[i] = wp.vec3(0.0)
-    angular_velocity[i] = wp.vec3(0.0)
-
-
-def hold_spheres(monkeypatch, sim, indices):
-    """Clamp spheres in place (test boundary condition): zero inverse mass/inertia and zero velocity.
-
-    Wraps the engine's bond hook so that right before each integration the held spheres are set
-    at rest (the integrator leaves a zero-inverse-mass sphere's velocity as it is).
-    """
-    import demcal.dem.bonds as bonds_module
-
+def hold_spheres(sim, indices):
+    """Clamp spheres in place (test boundary condition): zero inverse mass and inertia at zero
+    velocity keep them at rest (the integrator leaves a kinematic sphere's velocity as it is)."""
     for i in indices:
-        prescribe(sim, int(i))
-    idx = wp.array(np.asarray(indices, dtype=np.int32), dtype=wp.int32, device=sim.device)
-    original = bonds_module.accumulate_bond_forces
-
-    def with_hold(s):
-        original(s)
-        if s is sim:
-            wp.launch(_hold_kernel, dim=len(indices), device=s.device,
-                      inputs=[idx, wp.vec3(*s.model.gravity), float(s.dt), s.state.velocity,
-                              s.state.angular_velocity])
-
-    monkeypatch.setattr(bonds_module, "accumulate_bond_forces", with_hold)
+        prescribe(sim, int(i), velocity=(0, 0, 0), angular_velocity=(0, 0, 0))
 
 
 def _kinetic_energy(sim, exclude=()):
     st, n = sim.state, sim.state.n_used
     keep = np.ones(n, bool)
     keep[list(exclude)] = False
-    m = st.mass.numpy()[:n][keep].astype(np.float64)
+    m = sim.model.mass.numpy()[:n][keep].astype(np.float64)
     v = st.velocity.numpy()[:n][keep].astype(np.float64)
     w = st.angular_velocity.numpy()[:n][keep].astype(np.float64)
-    inertia = 1.0 / st.inv_inertia.numpy()[:n][keep].astype(np.float64)
+    inertia = 1.0 / sim.model.inv_inertia.numpy()[:n][keep].astype(np.float64)
     return float(0.5 * (m * (v**2).sum(1)).sum() + 0.5 * (inertia * (w**2).sum(1)).sum())
 
 
 @pytest.mark.slow
-def test_leaf_held_at_its_stem_sags_and_comes_to_rest(monkeypatch):
+def test_leaf_held_at_its_stem_sags_and_comes_to_rest():
     from demcal.dem.bonds import set_local_damping
     from demcal.particles import load_builtin_template
 
@@ -364,7 +338,7 @@ def test_leaf_held_at_its_stem_sags_and_comes_to_rest(monkeypatch):
     sim = template_sim(leaf, dt=1.2e-5, gravity=(0, 0, -9.81), position=(0, 0, 0.1), max_rayleigh_fraction=1.0,
                        domain=((-0.1, -0.1, 0.0), (0.1, 0.1, 0.2)))
     set_local_damping(sim, 0.7)  # quasi-static settling (Potyondy & Cundall's local damping)
-    hold_spheres(monkeypatch, sim, stem)
+    hold_spheres(sim, stem)
     p0 = sim.state.position.numpy().astype(np.float64).copy()
     free = np.setdiff1d(np.arange(leaf.n_spheres), stem)
     tip = free[np.argmax(np.linalg.norm(p0[free] - p0[stem].mean(0), axis=1))]
@@ -502,7 +476,7 @@ def test_free_leaf_spinning_in_the_engine_keeps_its_spin_and_feels_only_centripe
     w = st.angular_velocity.numpy()
     w[: leaf.n_spheres] = omega
     st.angular_velocity.assign(w)
-    m = st.mass.numpy()[: leaf.n_spheres].astype(np.float64)
+    m = sim.model.mass.numpy()[: leaf.n_spheres].astype(np.float64)
     centripetal = float(np.sum(m * 10.0**2 * np.linalg.norm((x - c)[:, :2], axis=1)))
     ke0 = _kinetic_energy(sim)
     worst = 0.0
