@@ -1,10 +1,12 @@
 """Mesh filling against analytic lattice counts; bad meshes -> DemcalError."""
 
+import warnings
+
 import numpy as np
 import pytest
 import trimesh
 
-from demcal.errors import DemcalError
+from demcal.errors import DemcalError, DemcalWarning
 from demcal.particles import builtin_mesh_path, build_leaf_template, fill_mesh, find_bonds, lattice_origin, load_mesh
 from demcal.particles.fill import principal_axes
 
@@ -149,7 +151,7 @@ def test_a_scan_in_any_pose_fills_like_the_flat_one():
         aligned = fill_mesh(turned, R)
         assert abs(aligned.n_spheres / flat.n_spheres - 1) < 0.01 and aligned.n_bodies == 1
         assert np.ptp(aligned.centres[:, 2]) < 1e-9  # one layer on the mid-surface
-        unaligned = fill_mesh(turned, R, align=False)
+        unaligned = fill_mesh(turned, R, align=False, drop_strays=False)
         assert unaligned.n_spheres < 0.7 * flat.n_spheres and unaligned.n_bodies > 10
 
 
@@ -165,3 +167,37 @@ def test_symmetric_bodies_are_not_turned_by_the_alignment():
     pose = trimesh.transformations.rotation_matrix(0.7, [1, 2, 3])[:3, :3]
     found = principal_axes(pose @ np.diag([1.0, 2.0, 3.0]) @ pose.T)
     assert np.allclose(np.abs(found @ pose), np.eye(3), atol=1e-9) and np.linalg.det(found) > 0
+
+
+def _sheet_with_islet(islet_mm: float, gap_mm: float = 3.0) -> trimesh.Trimesh:
+    """A 10 x 10 mm sheet 0.2 mm thick and, `gap_mm` beyond its edge, a separate square islet."""
+    sheet = trimesh.creation.box(extents=[0.01, 0.01, 0.0002])
+    islet = trimesh.creation.box(extents=[islet_mm * 1e-3, islet_mm * 1e-3, 0.0002])
+    islet.apply_translation([0.005 + (gap_mm + islet_mm / 2) * 1e-3, 0.0, 0.0])
+    return trimesh.util.concatenate([sheet, islet])
+
+
+def test_a_stray_fragment_is_dropped_with_a_warning():
+    # an islet of ~1 sphere (< 1 % of ~460), 3 mm from the sheet: unbonded, it would be a free grain
+    with pytest.warns(DemcalWarning, match=r"dropped \d+ stray sphere"):
+        t = fill_mesh(_sheet_with_islet(0.6), R, align=False)
+    assert t.n_bodies == 1
+    alone = fill_mesh(trimesh.creation.box(extents=[0.01, 0.01, 0.0002]), R, align=False)
+    assert t.n_spheres == alone.n_spheres and t.n_bonds == alone.n_bonds
+    assert np.all(t.bonds < t.n_spheres)
+
+
+def test_a_real_second_body_is_kept_and_strays_can_be_kept():
+    big = fill_mesh(_sheet_with_islet(5.0), R, align=False)  # a quarter of the sheet: a second shell
+    assert big.n_bodies == 2
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        kept = fill_mesh(_sheet_with_islet(0.6), R, align=False, drop_strays=False)
+    assert kept.n_bodies == 2
+
+
+def test_shipped_one_bud_one_leaf_aligned_is_one_body():
+    # its aligned lattice puts one sphere alone in a serration of the margin (0.5 mm spacing)
+    with pytest.warns(DemcalWarning, match="stray"):
+        t = fill_mesh(builtin_mesh_path("one_bud_one_leaf"), R)
+    assert t.n_bodies == 1

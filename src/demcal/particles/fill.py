@@ -19,12 +19,13 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from demcal.errors import DemcalError, check_input_file, one_line
+from demcal.errors import DemcalError, check_input_file, one_line, warn
 from demcal.particles.template import (
     PAPER_CONTACT_RADIUS_FACTOR,
     TEA_DENSITY,
     Template,
     _unit_scale,
+    connected_components,
     find_bonds,
 )
 
@@ -32,6 +33,10 @@ LATTICES = ("hexagonal", "square")
 # Lattice columns (rays cast through the mesh) a fill may use: the paper's largest leaf at 0.25 mm
 # needs ~1e4; 4e6 means millions of spheres and minutes of ray casting.
 MAX_LATTICE_COLUMNS = 4e6
+# A bonded fragment of the fill holding less than this share of its spheres is a stray: a lone sphere
+# in a serration of the leaf margin narrower than the lattice spacing. Unbonded, it would enter the
+# simulation as a free grain, so the fill drops it (and says so).
+STRAY_FRAGMENT_SHARE = 0.01
 
 
 def load_mesh(path: str | Path, mesh_unit: str = "mm") -> trimesh.Trimesh:
@@ -265,6 +270,7 @@ def fill_mesh(
     contact_radius: float | None = None,
     contact_radius_factor: float | None = None,
     recentre: bool = True,
+    drop_strays: bool = True,
 ) -> Template:
     """A bonded Template filling a closed surface mesh (a scan) with equal spheres.
 
@@ -278,6 +284,8 @@ def fill_mesh(
     contact_radius (m) or contact_radius_factor (x physical radius; default 1.2, the paper's
         0.3 mm / 0.25 mm): spheres whose contact spheres overlap are bonded.
     recentre: shift the body frame origin to the centre of mass.
+    drop_strays: drop bonded fragments holding < 1 % of the spheres (STRAY_FRAGMENT_SHARE), with a
+        warning; larger separate bodies are kept (a mesh of two shells is the user's to fix).
     """
     if isinstance(mesh, (str, Path)):
         name = name or Path(mesh).stem
@@ -292,6 +300,9 @@ def fill_mesh(
     if contact_radius is None and contact_radius_factor is None:
         contact_radius_factor = PAPER_CONTACT_RADIUS_FACTOR
     bonds = find_bonds(centres, radii, contact_radius, contact_radius_factor)
+    if drop_strays:
+        centres, bonds = drop_stray_fragments(centres, bonds, sphere_radius, name or "mesh")
+        radii = np.full(len(centres), float(sphere_radius))
     rc = contact_radius if contact_radius is not None else float(sphere_radius * contact_radius_factor)
     if not rc > sphere_radius:
         # lattice neighbours touch at 2r: contact spheres of radius rc overlap only if rc > r
@@ -304,6 +315,26 @@ def fill_mesh(
         centres = centres - centres.mean(axis=0)
     return Template(name=name or "mesh", centres=centres, radii=radii, bonds=bonds, density=density,
                     contact_radius=rc, description=f"filled from a mesh, {lattice} lattice")
+
+
+def drop_stray_fragments(centres: np.ndarray, bonds: np.ndarray, sphere_radius: float,
+                         name: str) -> tuple[np.ndarray, np.ndarray]:
+    """The fill without its stray fragments (bonded bodies under STRAY_FRAGMENT_SHARE of the spheres,
+    never the largest body), the bonds renumbered; a DemcalWarning says how many spheres went."""
+    labels = connected_components(len(centres), bonds)
+    sizes = np.bincount(labels)
+    kept_bodies = (sizes >= STRAY_FRAGMENT_SHARE * len(centres)) | (sizes == sizes.max())
+    keep = kept_bodies[labels]
+    n_dropped = int((~keep).sum())
+    if n_dropped == 0:
+        return centres, bonds
+    new_index = np.cumsum(keep) - 1
+    bonds = new_index[bonds[keep[bonds[:, 0]]]] if len(bonds) else bonds
+    warn(f"dropped {n_dropped} stray sphere(s) in {int((~kept_bodies).sum())} fragment(s) not bonded to the "
+         f"leaf ({100.0 * n_dropped / len(centres):.2g} % of the spheres): features narrower than the lattice "
+         f"spacing ({2e3 * sphere_radius:g} mm), e.g. serrations of the margin; a smaller sphere radius keeps them",
+         field=name)
+    return centres[keep], bonds
 
 
 # principal moments closer than this (relative to the largest) count as equal: the body is symmetric

@@ -87,22 +87,13 @@ def find_bonds(
 
 
 def connected_components(n: int, bonds: np.ndarray) -> np.ndarray:
-    """Label of the bonded body each sphere belongs to (0..k-1), by union-find."""
-    parent = np.arange(n)
+    """Label of the bonded body each sphere belongs to (0..k-1): the bond graph's components."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components as graph_components
 
-    def root(i: int) -> int:
-        while parent[i] != i:
-            parent[i] = parent[parent[i]]
-            i = parent[i]
-        return i
-
-    for i, j in np.asarray(bonds, dtype=np.int64).reshape(-1, 2):
-        ri, rj = root(int(i)), root(int(j))
-        if ri != rj:
-            parent[max(ri, rj)] = min(ri, rj)
-    roots = np.array([root(i) for i in range(n)])
-    _, labels = np.unique(roots, return_inverse=True)
-    return labels
+    pairs = np.asarray(bonds, dtype=np.int64).reshape(-1, 2)
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    return graph_components(graph, directed=False)[1]
 
 
 @dataclass(frozen=True, eq=False)
