@@ -89,6 +89,16 @@ def exceeds(scale: wp.float32, u: wp.vec3, limit: wp.float32) -> bool:
     return scale * scale * wp.length_sq(u) > limit * limit
 
 
+@wp.func
+def breaks(mt: wp.vec3, ft: wp.vec3, normal_room: wp.float32, shear_room: wp.float32, rb: wp.float32) -> bool:
+    # exceeds(4, mt, normal_room) or exceeds(rb, ft, shear_room), as one test without short circuits
+    # (both sides are cheap and a bond almost never breaks: one well-predicted branch instead of four)
+    tensile = (normal_room < wp.float32(0.0)) or (
+        wp.float32(4.0) * wp.float32(4.0) * wp.length_sq(mt) > normal_room * normal_room)
+    shear = (shear_room < wp.float32(0.0)) or (rb * rb * wp.length_sq(ft) > shear_room * shear_room)
+    return tensile or shear
+
+
 @functools.lru_cache(maxsize=None)
 def bond_kernel(kinematics64: bool, damping: bool, gather: bool):
     """The parallel-bond kernel specialised for one configuration (compiled once per configuration):
@@ -127,8 +137,10 @@ def bond_kernel(kinematics64: bool, damping: bool, gather: bool):
         if bond_active[b] == 0:
             return
         pair = bond_pairs[b]
-        i = pair[0]
-        j = pair[1]
+        # sphere indices are >= 0: the mask tells the compiler so, which drops the negative-index
+        # wrap (i += shape when i < 0) of each of the ~16 array accesses below (measured ~5 % of the kernel)
+        i = pair[0] & 0x7FFFFFFF
+        j = pair[1] & 0x7FFFFFFF
         if active[i] == 0 or active[j] == 0:
             # a sphere left the domain: its bonds go with it
             bond_active[b] = 0
@@ -202,8 +214,8 @@ def bond_kernel(kinematics64: bool, damping: bool, gather: bool):
         # breakage: sigma_max = -Fn/A + |Mt| R/I > sigma_c or tau_max = |Ft|/A + |Mn| R/J > tau_c, both
         # sides times A R (> 0; R A/I = 4/R, R A/J = 2/R); fn_s > 0 when the bond is stretched
         area_r = area * rb
-        if exceeds(wp.float32(4.0), mt, bond_critical_normal_stress[b] * area_r - fn_s * rb) or exceeds(
-                rb, ft, bond_critical_shear_stress[b] * area_r - wp.float32(2.0) * wp.abs(mn_s)):
+        if breaks(mt, ft, bond_critical_normal_stress[b] * area_r - fn_s * rb,
+                  bond_critical_shear_stress[b] * area_r - wp.float32(2.0) * wp.abs(mn_s), rb):
             bond_active[b] = 0
             bond_normal_force[b] = wp.vec3(0.0)
             bond_shear_force[b] = wp.vec3(0.0)

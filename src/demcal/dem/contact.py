@@ -260,6 +260,20 @@ def synced64(a32: wp.vec3, a64: wp.vec3d):
 
 
 @wp.func
+def rounds_to(a32: wp.vec3, a64: wp.vec3d) -> int:
+    # 1 if the float64 copy still rounds to the float32 value, bitwise and-ed over the components
+    r = wp.vec3(a64)
+    return int(r[0] == a32[0]) & int(r[1] == a32[1]) & int(r[2] == a32[2])
+
+
+@wp.func
+def written_from_outside(x32: wp.vec3, x64: wp.vec3d, v32: wp.vec3, v64: wp.vec3d, w32: wp.vec3,
+                         w64: wp.vec3d) -> bool:
+    # some float32 value no longer rounds from its float64 copy (synced64 would replace it)
+    return (rounds_to(x32, x64) & rounds_to(v32, v64) & rounds_to(w32, w64)) == 0
+
+
+@wp.func
 def effective_mass(m_a: wp.float32, m_b: wp.float32, inv_a: wp.float32, inv_b: wp.float32) -> wp.float32:
     # m* = 1 / (1/m_a + 1/m_b): a kinematic (fixed) partner counts as infinitely heavy; two kinematic
     # spheres keep m_a m_b / (m_a + m_b)
@@ -383,10 +397,12 @@ def contact_kernel(rolling: int, track_energy: bool, gather: bool, kinematics64:
         vi = velocity[i]
         wi = angular_velocity[i]
         if wp.static(K64):
-            # adopt float32 values written from outside (insertion, prescribed motion) into the float64 state
-            position64[i] = synced64(pi, position64[i])
-            velocity64[i] = synced64(vi, velocity64[i])
-            angular_velocity64[i] = synced64(wi, angular_velocity64[i])
+            # adopt float32 values written from outside (insertion, prescribed motion) into the float64 state;
+            # written only when one changed (a rare event: storing all three every step cost ~2 ns a sphere)
+            if written_from_outside(pi, position64[i], vi, velocity64[i], wi, angular_velocity64[i]):
+                position64[i] = synced64(pi, position64[i])
+                velocity64[i] = synced64(vi, velocity64[i])
+                angular_velocity64[i] = synced64(wi, angular_velocity64[i])
         ri = radius[i]
         mi = mass[i]
         inv_mi = inv_mass[i]
