@@ -1,80 +1,150 @@
 """Seed noise of the virtual repose test: run one preset with several seeds, print JSON.
 
-    python benchmarks/repose_seeds.py                      # repose-quick, seeds 0..4
+    python benchmarks/repose_seeds.py                      # repose-quick, seeds 0..9
     python benchmarks/repose_seeds.py --config repose-tiny --seeds 0 1 2 --repeat-first
-    python benchmarks/repose_seeds.py --set tea_tea_static_friction=1.0
+    python benchmarks/repose_seeds.py --set tea_tea_static_friction=1.0 --jobs 2 --save runs/mid
 
-Prints the angle per seed, their mean, sample sd, min/max/range, wall time and particle
-count per run; with --repeat-first also reruns the first seed to show it repeats exactly.
+Each run prints one JSON line on stderr as it finishes (and appends it to ``--jsonl``), so a
+killed session keeps what it measured; the summary (stdout, JSON) gives, for every response
+(the paper's +X/+Y mean ``angle_deg``, the all-round sector mean ``angle_all_round_deg`` and
+the whole-surface cone fit ``angle_cone_deg``), the mean, sample sd over seeds, min, max and
+range, the number of unmeasured runs, and the median / mean wall time of a run. ``--save DIR``
+keeps each seed's final pile (``seed<k>.npz``: positions, radii, body ids) and result JSON,
+for re-measuring offline. ``--jobs 2`` runs two seeds at a time (one process each; a run's
+wall time is then measured beside the other).
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
-import sys
 import json
+import math
 import platform
+import statistics
+import sys
 import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from multiprocessing import get_context
+from pathlib import Path
 
 import numpy as np
 
-from demcal.rigs.repose import load_repose_config, run_repose_test
-from demcal.rigs.repose_config import parse_override_pairs
+RESPONSES = ("angle_deg", "angle_all_round_deg", "angle_cone_deg")
+
+
+def run_one(config: str, overrides: dict, seed: int, save: str | None) -> dict:
+    """One repose test; the compact per-run record (and, with ``save``, its pile on disk)."""
+    from demcal.rigs.repose import load_repose_config, run_repose_test
+
+    cfg = load_repose_config(config, overrides)
+    with contextlib.redirect_stdout(sys.stderr):  # Warp prints on stdout; keep it for the JSON
+        res = run_repose_test(cfg, seed=seed)
+    full = res.to_dict()
+    m = full["measurement"]
+    record = {
+        "seed": seed,
+        "angle_deg": full["angle_deg"],
+        "angle_x_deg": full["angle_x_deg"],
+        "angle_y_deg": full["angle_y_deg"],
+        "angle_all_round_deg": full["angle_all_round_deg"],
+        "angle_all_round_sd_deg": full["angle_all_round_sd_deg"],
+        "angle_cone_deg": m.get("angle_cone_deg"),
+        "cone": m.get("cone"),
+        "n_rejected_sectors": m.get("n_rejected_sectors"),
+        "pile_height_mm": None if m.get("pile_height_m") is None else round(1e3 * m["pile_height_m"], 2),
+        "n_particles": res.n_particles,
+        "n_bodies": res.n_bodies,
+        "lost_spheres": res.lost_spheres,
+        "broken_bonds": res.broken_bonds,
+        "wall_time_s": round(res.wall_time_s, 2),
+        "phase_wall_times_s": full["phase_wall_times_s"],
+        "phase_times_s": full["phase_times_s"],
+        "simulated_time_s": round(res.simulated_time_s, 4),
+        "step_count": res.step_count,
+    }
+    if save:
+        out = Path(save)
+        out.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(out / f"seed{seed}.npz", positions=res.final_positions, radii=res.final_radii,
+                            body_ids=res.final_body_ids)
+        (out / f"seed{seed}.json").write_text(json.dumps(full))
+    return record
+
+
+def spread(values: list) -> dict:
+    """Mean, sample sd, min, max, range over the finite values, and how many were not."""
+    v = np.array([np.nan if x is None else x for x in values], dtype=float)
+    ok = v[np.isfinite(v)]
+    return {
+        "n": int(ok.size),
+        "n_unmeasured": int(v.size - ok.size),
+        "mean_deg": float(ok.mean()) if ok.size else None,
+        "sd_deg": float(ok.std(ddof=1)) if ok.size > 1 else None,
+        "min_deg": float(ok.min()) if ok.size else None,
+        "max_deg": float(ok.max()) if ok.size else None,
+        "range_deg": float(ok.max() - ok.min()) if ok.size else None,
+    }
 
 
 def main() -> None:
+    from demcal.rigs.repose_config import parse_override_pairs
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", default="repose-quick")
-    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
+    ap.add_argument("--seeds", type=int, nargs="+", default=list(range(10)))
     ap.add_argument("--set", dest="overrides", action="append", default=[])
-    ap.add_argument("--repeat-first", action="store_true")
+    ap.add_argument("--repeat-first", action="store_true", help="rerun the first seed: it must repeat exactly")
+    ap.add_argument("--jobs", type=int, default=1, help="runs at a time (one process each)")
+    ap.add_argument("--save", default=None, help="folder for each seed's final pile and result JSON")
+    ap.add_argument("--jsonl", default=None, help="append each run's JSON line to this file")
     args = ap.parse_args()
-    cfg = load_repose_config(args.config, parse_override_pairs(args.overrides))
-    runs = []
-    t0 = time.perf_counter()
+    overrides = parse_override_pairs(args.overrides)
     seeds = list(args.seeds) + ([args.seeds[0]] if args.repeat_first else [])
-    for seed in seeds:
-        with contextlib.redirect_stdout(sys.stderr):  # Warp prints on stdout; keep it for the JSON
-            res = run_repose_test(cfg, seed=seed)
-        m = res.measurement
-        runs.append({
-            "seed": seed,
-            "angle_deg": float(res.angle_deg),
-            "angle_x_deg": float(m.angle_x_deg),
-            "angle_y_deg": float(m.angle_y_deg),
-            "angle_all_round_deg": float(m.all_round_mean_deg),
-            "angle_all_round_sd_deg": float(m.all_round_sd_deg),
-            "n_particles": res.n_particles,
-            "n_bodies": res.n_bodies,
-            "wall_time_s": round(res.wall_time_s, 2),
-            "simulated_time_s": round(res.simulated_time_s, 4),
-            "step_count": res.step_count,
-        })
-        print(json.dumps(runs[-1]), file=sys.stderr, flush=True)  # each run as it finishes
-    distinct = runs[: len(args.seeds)]
-    angles = np.array([r["angle_deg"] for r in distinct], dtype=float)
-    ok = angles[np.isfinite(angles)]
+    t0 = time.perf_counter()
+    runs: list[dict] = []
+
+    def done(record: dict) -> None:
+        record = {"config": args.config, "overrides": args.overrides, **record}
+        runs.append(record)
+        line = json.dumps(record)
+        print(line, file=sys.stderr, flush=True)
+        if args.jsonl:
+            with open(args.jsonl, "a") as fh:
+                fh.write(line + "\n")
+
+    if args.jobs <= 1:
+        for seed in seeds:
+            done(run_one(args.config, overrides, seed, args.save))
+    else:
+        with ProcessPoolExecutor(max_workers=args.jobs, mp_context=get_context("spawn")) as pool:
+            futures = [pool.submit(run_one, args.config, overrides, s, args.save) for s in seeds]
+            for fut in as_completed(futures):
+                done(fut.result())
+    order = {s: i for i, s in enumerate(args.seeds)}
+    distinct = sorted((r for r in runs if r["seed"] in order), key=lambda r: order[r["seed"]])
+    distinct = list({r["seed"]: r for r in distinct}.values())
+    walls = [r["wall_time_s"] for r in distinct]
     out = {
         "config": args.config,
         "overrides": args.overrides,
+        "seeds": args.seeds,
+        "jobs": args.jobs,
         "machine": platform.processor() or platform.machine(),
-        "runs": runs,
-        "n_unmeasured": int(np.count_nonzero(~np.isfinite(angles))),
-        "angle_mean_deg": float(ok.mean()) if ok.size else None,
-        "angle_sd_deg": float(ok.std(ddof=1)) if ok.size > 1 else None,
-        "angle_min_deg": float(ok.min()) if ok.size else None,
-        "angle_max_deg": float(ok.max()) if ok.size else None,
-        "angle_range_deg": float(ok.max() - ok.min()) if ok.size else None,
-        "all_round_mean_over_seeds_deg": float(np.nanmean([r["angle_all_round_deg"] for r in distinct])),
-        "all_round_sd_over_seeds_deg": float(np.nanstd([r["angle_all_round_deg"] for r in distinct], ddof=1))
-        if len(distinct) > 1 else None,
-        "wall_time_mean_s": float(np.mean([r["wall_time_s"] for r in distinct])),
+        "responses": {name: spread([r.get(name) for r in distinct]) for name in RESPONSES},
+        "per_seed": {name: [r.get(name) for r in distinct] for name in RESPONSES},
+        "n_bodies": sorted({r["n_bodies"] for r in distinct}),
+        "n_particles_range": [min(r["n_particles"] for r in distinct), max(r["n_particles"] for r in distinct)],
+        "lost_spheres_max": max(r["lost_spheres"] for r in distinct),
+        "wall_time_median_s": float(statistics.median(walls)),
+        "wall_time_mean_s": float(np.mean(walls)),
+        "wall_time_range_s": [min(walls), max(walls)],
         "total_wall_time_s": round(time.perf_counter() - t0, 1),
     }
     if args.repeat_first:
-        out["first_seed_repeats_exactly"] = (runs[-1]["angle_deg"] == runs[0]["angle_deg"]) or (
-            not np.isfinite(runs[0]["angle_deg"]) and runs[-1]["angle_x_deg"] == runs[0]["angle_x_deg"])
+        first = [r for r in runs if r["seed"] == args.seeds[0]]
+        a, b = first[0]["angle_all_round_deg"], first[-1]["angle_all_round_deg"]
+        out["first_seed_repeats_exactly"] = len(first) == 2 and a == b and not (a is None or math.isnan(a))
     print(json.dumps(out, indent=2))
 
 

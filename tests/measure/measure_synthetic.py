@@ -13,10 +13,13 @@ from scipy.spatial import cKDTree
 
 
 def pile_surface(x, y, *, angle_x_deg, angle_y_deg, base_radius_x, top_fraction, toe_height, toe_slope_ratio,
-                 dome_fraction=None):
+                 dome_fraction=None, lopsided_deg=0.0, lopsided_azimuth_deg=0.0):
     """Height of an (elliptic) cone with a flattened or rounded top and a toe run-out skirt.
 
-    Along +-X the flank slope is tan(angle_x), along +-Y tan(angle_y). The cone is cut
+    Along +-X the flank slope is tan(angle_x), along +-Y tan(angle_y). A lopsided pile
+    (``lopsided_deg`` != 0, round: angle_y = angle_x) has the flank angle
+    angle_x + lopsided_deg cos(phi - lopsided_azimuth) at azimuth phi about the apex: steep on one
+    side, gentle on the other, its apex off the centre of its footprint. The cone is cut
     flat at ``top_fraction`` of its apex height, or, with ``dome_fraction``, capped by a
     paraboloid tangent to the cone where it has dropped ``dome_fraction`` x apex height
     (a rounded top); below ``toe_height`` the surface continues with ``toe_slope_ratio``
@@ -26,6 +29,11 @@ def pile_surface(x, y, *, angle_x_deg, angle_y_deg, base_radius_x, top_fraction,
     apex = kx * base_radius_x
     # "cone level": height drop from the apex, elliptic in x, y
     q = np.sqrt((kx * x) ** 2 + (ky * y) ** 2)
+    if lopsided_deg:
+        # the flank angle varies with azimuth: q = rho tan(theta(phi))
+        phi = np.arctan2(y, x)
+        theta = np.radians(angle_x_deg + lopsided_deg * np.cos(phi - math.radians(lopsided_azimuth_deg)))
+        q = np.hypot(x, y) * np.tan(theta)
     if dome_fraction is None:
         cone = np.minimum(apex - q, top_fraction * apex)
     else:
@@ -52,6 +60,8 @@ def synthetic_pile(
     interior_fill: float = 2.0,
     max_overlap: float = 0.2,
     dome_fraction: float | None = None,
+    lopsided_deg: float = 0.0,
+    lopsided_azimuth_deg: float = 0.0,
     n_strays: int = 6,
     plate_z: float = 0.0,
 ):
@@ -68,10 +78,10 @@ def synthetic_pile(
     angle_y_deg = angle_x_deg if angle_y_deg is None else angle_y_deg
     geom = dict(angle_x_deg=angle_x_deg, angle_y_deg=angle_y_deg, base_radius_x=base_radius_x,
                 top_fraction=top_fraction, toe_height=toe_height, toe_slope_ratio=toe_slope_ratio,
-                dome_fraction=dome_fraction)
-    kx = math.tan(math.radians(angle_x_deg))
-    ky = math.tan(math.radians(angle_y_deg))
-    apex = kx * base_radius_x
+                dome_fraction=dome_fraction, lopsided_deg=lopsided_deg, lopsided_azimuth_deg=lopsided_azimuth_deg)
+    kx = math.tan(math.radians(angle_x_deg - abs(lopsided_deg)))
+    ky = math.tan(math.radians(angle_y_deg - abs(lopsided_deg)))
+    apex = math.tan(math.radians(angle_x_deg)) * base_radius_x
     # the toe reaches the plate at cone level q = apex - toe_height + toe_height / ratio
     q_edge = apex - toe_height + toe_height / toe_slope_ratio
     reach_x, reach_y = q_edge / kx, q_edge / ky

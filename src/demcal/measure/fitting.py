@@ -217,3 +217,35 @@ def check_band_rule(top_fraction: float, toe_fraction: float) -> None:
             f"top_fraction={top_fraction}; e.g. top_fraction=0.9, toe_fraction=0.15",
             field="top_fraction/toe_fraction",
         )
+
+
+def flank_rejection(
+    slope: float,
+    r2: float,
+    n_points: int,
+    fit_range: tuple[float, float],
+    pile_height: float,
+    *,
+    min_points: int,
+    min_r2: float,
+    min_span_fraction: float,
+) -> str | None:
+    """Why a fitted flank is not a repose slope, or None when it is one.
+
+    A flank is rejected when it has fewer than ``min_points`` points, rises outward, fits its
+    line with R^2 below ``min_r2`` (scatter, not a slope), or when the fitted line drops less than
+    ``min_span_fraction`` x the pile height over its points (a plateau: a few points on a flat top
+    or a ledge read as a slope; a real flank runs from near the top to the toe).
+    """
+    if n_points < min_points:
+        return f"too few points ({n_points} < {min_points})"
+    if not slope < 0:
+        return "the profile rises outward (no flank)"
+    if not r2 >= min_r2:
+        return f"poor fit: R^2 {r2:.2f} < {min_r2:g}"
+    # height the fitted line drops over the fitted range
+    drop = abs(slope) * abs(fit_range[1] - fit_range[0])
+    if drop < min_span_fraction * pile_height:
+        return (f"plateau: the fitted line drops {drop * 1e3:.1f} mm (< {min_span_fraction:g} x the pile "
+                f"height {pile_height * 1e3:.1f} mm)")
+    return None

@@ -20,11 +20,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from demcal.errors import DemcalError
-from demcal.measure.fitting import check_band_rule, robust_line_fit, slope_band, trim_toe
+from demcal.measure.fitting import check_band_rule, flank_rejection, robust_line_fit, slope_band, trim_toe
 
 CARDINAL_DIRECTIONS = (("+x", 0.0), ("+y", 90.0), ("-x", 180.0), ("-y", 270.0))
 
@@ -44,16 +45,20 @@ class DirectionFit:
     distance_m: np.ndarray      # bin centres, distance from the centre along the direction
     envelope_height_m: np.ndarray      # envelope height above the plate (NaN: empty bin)
     used: np.ndarray            # bool, bins in the fitted slope band
+    fitted_angle_deg: float = float("nan")  # atan(|slope|) before the quality checks
+    rejected: str | None = None  # why the flank is not a repose slope (angle_deg is then NaN)
 
     def to_dict(self) -> dict:
         return {
             "azimuth_deg": self.azimuth_deg,
             "angle_deg": _json_float(self.angle_deg),
+            "fitted_angle_deg": _json_float(self.fitted_angle_deg),
             "slope": _json_float(self.slope),
             "r2": _json_float(self.r2),
             "n_points": self.n_points,
             "fit_from_m": _json_float(self.fit_range_m[0]),
             "fit_to_m": _json_float(self.fit_range_m[1]),
+            "rejected": self.rejected,
         }
 
 
@@ -81,6 +86,20 @@ class ReposeMeasurement:
     height_map_extent_m: tuple[float, float, float, float]   # x0, x1, y0, y1 (imshow order)
     settings: dict = field(default_factory=dict)
     warnings: tuple[str, ...] = ()
+    # whole-surface reading (demcal.measure.cone): wedges of the closed height map about a fitted cone axis
+    cone_mean_deg: float = float("nan")      # mean over the accepted wedges: "angle_cone_deg"
+    cone_sd_deg: float = float("nan")        # sample sd over the accepted wedges (lopsidedness)
+    cone_axis: Any = None                    # ConeAxis, or None when no cone could be fitted
+    wedges: tuple[DirectionFit, ...] = ()
+    level: DirectionFit | None = None        # the equal-area profile's fit: "angle_level_deg"
+
+    @property
+    def n_rejected_sectors(self) -> int:
+        return sum(f.rejected is not None for f in self.sectors)
+
+    @property
+    def n_rejected_wedges(self) -> int:
+        return sum(f.rejected is not None for f in self.wedges)
 
     @property
     def fit_r2(self) -> dict[str, float]:
@@ -114,14 +133,27 @@ class ReposeMeasurement:
             "plate_z_m": self.plate_z,
             "fit_r2": {k: _json_float(v) for k, v in self.fit_r2.items()},
             "directions": {k: v.to_dict() for k, v in self.directions.items()},
-            "sectors": [
-                {"azimuth_deg": f.azimuth_deg, "angle_deg": _json_float(f.angle_deg),
-                 "r2": _json_float(f.r2), "n_points": f.n_points}
-                for f in self.sectors
-            ],
+            "sectors": [_short(f) for f in self.sectors],
+            "n_rejected_sectors": self.n_rejected_sectors,
+            "angle_cone_deg": _json_float(self.cone_mean_deg),
+            "angle_cone_sd_deg": _json_float(self.cone_sd_deg),
+            "angle_level_deg": None if self.level is None else _json_float(self.level.angle_deg),
+            "level": None if self.level is None else _short(self.level),
+            "cone": {
+                "axis": None if self.cone_axis is None else self.cone_axis.to_dict(),
+                "n_wedges": len(self.wedges),
+                "n_rejected_wedges": self.n_rejected_wedges,
+                "wedges": [_short(f) for f in self.wedges],
+            },
             "settings": dict(self.settings),
             "warnings": list(self.warnings),
         }
+
+
+def _short(f: DirectionFit) -> dict:
+    return {"azimuth_deg": f.azimuth_deg, "angle_deg": _json_float(f.angle_deg),
+            "fitted_angle_deg": _json_float(f.fitted_angle_deg), "r2": _json_float(f.r2),
+            "n_points": f.n_points, "rejected": f.rejected}
 
 
 def _json_float(value: float) -> float | None:
@@ -295,26 +327,38 @@ def fit_direction(
     min_points: int,
     fit_method: str,
     segmented_trim: bool = True,
+    pile_height_m: float | None = None,
+    min_r2: float = 0.0,
+    min_span_fraction: float = 0.0,
 ) -> DirectionFit:
-    """Fit the slope band of one envelope; NaN angle when fewer than ``min_points`` bins qualify."""
+    """Fit the slope band of one profile (envelope or wedge profile); a poor flank is rejected.
+
+    The angle is NaN, with the reason in ``rejected``, when the band has fewer than
+    ``min_points`` bins, the line rises outward, its R^2 is below ``min_r2`` or it drops less
+    than ``min_span_fraction`` x ``pile_height_m`` (a plateau; `flank_rejection`).
+    """
+    nan = float("nan")
     if envelope.size == 0 or not np.isfinite(envelope).any():
         used = np.zeros(envelope.shape, dtype=bool)
-        nan = float("nan")
-        return DirectionFit(name, azimuth_deg, nan, nan, nan, nan, 0, (nan, nan), distance, envelope, used)
+        return DirectionFit(name, azimuth_deg, nan, nan, nan, nan, 0, (nan, nan), distance, envelope, used,
+                            rejected="no pile along this direction")
     peak = float(np.nanmax(envelope))
     used = slope_band(envelope, peak, top_fraction, toe_height_m, max_gap_bins)
     if segmented_trim:
         used = trim_toe(distance, envelope, used, min_points=min_points, fit_method=fit_method)
     n_used = int(used.sum())
-    nan = float("nan")
     if n_used < min_points:
-        return DirectionFit(name, azimuth_deg, nan, nan, nan, nan, n_used, (nan, nan), distance, envelope, used)
+        return DirectionFit(name, azimuth_deg, nan, nan, nan, nan, n_used, (nan, nan), distance, envelope, used,
+                            rejected=f"too few points in the slope band ({n_used} < {min_points})")
     line = robust_line_fit(distance[used], envelope[used], fit_method)
     # repose angle from the flank slope: theta = atan(|dh/ds|); a flank must fall outward
-    angle = math.degrees(math.atan(abs(line.slope))) if line.slope < 0 else nan
+    fitted = math.degrees(math.atan(abs(line.slope)))
     span = (float(distance[used][0]), float(distance[used][-1]))
-    return DirectionFit(name, azimuth_deg, angle, line.slope, line.intercept, line.r2, n_used, span,
-                        distance, envelope, used)
+    height = peak if pile_height_m is None else pile_height_m
+    reason = flank_rejection(line.slope, line.r2, n_used, span, height, min_points=min_points,
+                             min_r2=min_r2, min_span_fraction=min_span_fraction)
+    return DirectionFit(name, azimuth_deg, fitted if reason is None else nan, line.slope, line.intercept, line.r2,
+                        n_used, span, distance, envelope, used, fitted_angle_deg=fitted, rejected=reason)
 
 
 def measure_repose_angle(
@@ -333,6 +377,10 @@ def measure_repose_angle(
     fit_method: str = "theil-sen",
     min_points: int = 5,
     segmented_trim: bool = True,
+    min_r2: float = 0.5,
+    min_span_fraction: float = 0.25,
+    n_wedges: int = 24,
+    closing_radius: float | None = None,
 ) -> ReposeMeasurement:
     """Measure the repose angle of a pile from sphere positions (N, 3) and radii (N,) in metres.
 
@@ -341,6 +389,13 @@ def measure_repose_angle(
     height, 2 d), a flattening toe or rounded top inside that band cut off by segmented
     regression (``segmented_trim``); strays (no chain of gaps <= d to the pile) ignored. ``centre`` (x, y) overrides the
     centre found from the height map.
+
+    A flank (direction, sector or wedge) is rejected, with its reason, when its line has R^2
+    below ``min_r2`` or drops less than ``min_span_fraction`` x the pile height (a plateau);
+    rejected flanks are left out of every mean. The whole-surface reading (``n_wedges`` wedges
+    of the height map closed with a disc of ``closing_radius``, default d, about a fitted cone
+    axis; `demcal.measure.cone`) gives ``cone_mean_deg`` (``angle_cone_deg``); ``n_wedges=0``
+    skips it.
     """
     positions, radii = _check_inputs(positions, radii, float(plate_z), n_sectors)
     check_band_rule(top_fraction, toe_fraction)
@@ -355,6 +410,15 @@ def measure_repose_angle(
             raise DemcalError(f"must be > 0 (metres), got {value}", field=name)
     if contact_gap < 0:
         raise DemcalError(f"must be >= 0 (metres), got {contact_gap}", field="contact_gap")
+    if not 0.0 <= min_r2 < 1.0:
+        raise DemcalError(f"must be in [0, 1), got {min_r2}", field="min_r2")
+    if not 0.0 <= min_span_fraction < 1.0:
+        raise DemcalError(f"must be in [0, 1), got {min_span_fraction}", field="min_span_fraction")
+    if int(n_wedges) != n_wedges or not (n_wedges == 0 or n_wedges >= 4):
+        raise DemcalError(f"must be 0 (no whole-surface reading) or an integer >= 4, got {n_wedges}", field="n_wedges")
+    closing_radius = diameter if closing_radius is None else float(closing_radius)
+    if not closing_radius > 0:
+        raise DemcalError(f"must be > 0 (metres), got {closing_radius}", field="closing_radius")
 
     members = pile_members(positions, radii, float(plate_z), contact_gap)
     pile_pos, pile_r = positions[members], radii[members]
@@ -390,7 +454,8 @@ def measure_repose_angle(
     toe_height = max(toe_fraction * pile_height, toe_min_diameters * diameter)
     max_gap_bins = int(math.ceil(2.0 * diameter / bin_width))
     fit_kw = dict(top_fraction=top_fraction, toe_height_m=toe_height, max_gap_bins=max_gap_bins,
-                  min_points=min_points, fit_method=fit_method, segmented_trim=segmented_trim)
+                  min_points=min_points, fit_method=fit_method, segmented_trim=segmented_trim,
+                  pile_height_m=pile_height, min_r2=min_r2, min_span_fraction=min_span_fraction)
 
     def fit_along(name: str, azimuth: float) -> DirectionFit:
         s, h = side_envelope(pile_pos, pile_r, float(plate_z), centre_xy, azimuth, strip_half_width, bin_width)
@@ -399,11 +464,22 @@ def measure_repose_angle(
     directions = {name: fit_along(name, az) for name, az in CARDINAL_DIRECTIONS}
     sectors = tuple(fit_along(f"sector{k}", 360.0 * k / n_sectors) for k in range(int(n_sectors)))
     for fit in (*directions.values(), *sectors):
-        if not math.isfinite(fit.angle_deg):
-            warnings.append(f"no slope fitted along azimuth {fit.azimuth_deg:g} deg ({fit.n_points} points in the band)")
+        if fit.rejected is not None:
+            warnings.append(f"{fit.name} (azimuth {fit.azimuth_deg:g} deg) rejected: {fit.rejected}")
     sector_angles = np.array([f.angle_deg for f in sectors])
     valid = sector_angles[np.isfinite(sector_angles)]
     nan = float("nan")
+    cone_axis, wedges, level = None, (), None
+    if n_wedges:
+        cone_axis, wedges, level = _whole_surface(heights, extent, centre_xy, diameter, pile_height, toe_height,
+                                           int(n_wedges), closing_radius, bin_width, fit_kw)
+        if cone_axis is None:
+            warnings.append("no cone fitted to the surface: too few cells above the toe height")
+        for fit in wedges:
+            if fit.rejected is not None:
+                warnings.append(f"wedge {fit.azimuth_deg:g} deg rejected: {fit.rejected}")
+    wedge_angles = np.array([f.angle_deg for f in wedges])
+    wedge_ok = wedge_angles[np.isfinite(wedge_angles)]
     angle_x, angle_y = directions["+x"].angle_deg, directions["+y"].angle_deg
     return ReposeMeasurement(
         # the paper's reading: mean of the +X and +Y protractor angles
@@ -429,8 +505,38 @@ def measure_repose_angle(
             "n_sectors": int(n_sectors), "bin_width_m": bin_width, "strip_half_width_m": strip_half_width,
             "top_fraction": top_fraction, "toe_fraction": toe_fraction, "toe_height_m": toe_height,
             "contact_gap_m": contact_gap, "fit_method": fit_method, "min_points": min_points,
-            "segmented_trim": segmented_trim,
+            "segmented_trim": segmented_trim, "min_r2": min_r2, "min_span_fraction": min_span_fraction,
+            "n_wedges": int(n_wedges), "closing_radius_m": closing_radius,
             "centre_given": centre is not None,
         },
         warnings=tuple(warnings),
+        cone_mean_deg=float(wedge_ok.mean()) if wedge_ok.size else nan,
+        cone_sd_deg=float(wedge_ok.std(ddof=1)) if wedge_ok.size > 1 else nan,
+        cone_axis=cone_axis,
+        wedges=wedges,
+        level=level,
     )
+
+
+def _whole_surface(heights, extent, centre_xy, diameter, pile_height, toe_height, n_wedges, closing_radius,
+                   bin_width, fit_kw):
+    """Cone axis and wedge fits of the closed height map (demcal.measure.cone)."""
+    from demcal.measure.cone import closed_surface, coarsened, fit_cone_axis, level_profile, wedge_profile
+
+    # the fit needs no finer map than ~d/2 cells over a 300 x 300 grid
+    heights, extent = coarsened(heights, extent, max_cells=90_000)
+    cell = (extent[1] - extent[0]) / heights.shape[1]
+    surface = closed_surface(heights, cell, closing_radius)
+    s, h = level_profile(surface, cell, max(bin_width, cell))
+    level = fit_direction("level", float("nan"), s, h, **fit_kw)
+    axis = fit_cone_axis(surface, extent, toe_height=toe_height, pile_height=pile_height, diameter=diameter,
+                         centre_guess=centre_xy)
+    if axis is None:
+        return None, (), level
+    axis_xy = np.array([axis.x_m, axis.y_m])
+    wedges = []
+    for k in range(n_wedges):
+        lo, hi = 360.0 * k / n_wedges, 360.0 * (k + 1) / n_wedges
+        s, h = wedge_profile(surface, extent, axis_xy, lo, hi, max(bin_width, cell))
+        wedges.append(fit_direction(f"wedge{k}", 0.5 * (lo + hi), s, h, **fit_kw))
+    return axis, tuple(wedges), level
