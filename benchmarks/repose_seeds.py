@@ -6,8 +6,8 @@
 
 Each run prints one JSON line on stderr as it finishes (and appends it to ``--jsonl``), so a
 killed session keeps what it measured; the summary (stdout, JSON) gives, for every response
-(the paper's +X/+Y mean ``angle_deg``, the all-round sector mean ``angle_all_round_deg`` and
-the whole-surface cone fit ``angle_cone_deg``), the mean, sample sd over seeds, min, max and
+(the paper's +X/+Y mean ``angle_deg``, the all-round sector mean ``angle_all_round_deg``, the
+whole-surface wedge mean ``angle_cone_deg`` and the equal-area cone ``angle_level_deg``), the mean, sample sd over seeds, min, max and
 range, the number of unmeasured runs, and the median / mean wall time of a run. ``--save DIR``
 keeps each seed's final pile (``seed<k>.npz``: positions, radii, body ids) and result JSON,
 for re-measuring offline. ``--jobs 2`` runs two seeds at a time (one process each; a run's
@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-RESPONSES = ("angle_deg", "angle_all_round_deg", "angle_cone_deg")
+RESPONSES = ("angle_deg", "angle_all_round_deg", "angle_cone_deg", "angle_level_deg")
 
 
 def run_one(config: str, overrides: dict, seed: int, save: str | None) -> dict:
@@ -38,8 +38,10 @@ def run_one(config: str, overrides: dict, seed: int, save: str | None) -> dict:
     from demcal.rigs.repose import load_repose_config, run_repose_test
 
     cfg = load_repose_config(config, overrides)
+    cpu0 = time.process_time()
     with contextlib.redirect_stdout(sys.stderr):  # Warp prints on stdout; keep it for the JSON
         res = run_repose_test(cfg, seed=seed)
+    cpu = time.process_time() - cpu0
     full = res.to_dict()
     m = full["measurement"]
     record = {
@@ -49,15 +51,21 @@ def run_one(config: str, overrides: dict, seed: int, save: str | None) -> dict:
         "angle_y_deg": full["angle_y_deg"],
         "angle_all_round_deg": full["angle_all_round_deg"],
         "angle_all_round_sd_deg": full["angle_all_round_sd_deg"],
-        "angle_cone_deg": m.get("angle_cone_deg"),
-        "cone": m.get("cone"),
+        "angle_cone_deg": full.get("angle_cone_deg"),
+        "angle_cone_sd_deg": full.get("angle_cone_sd_deg"),
+        "angle_level_deg": full.get("angle_level_deg"),
         "n_rejected_sectors": m.get("n_rejected_sectors"),
+        "n_rejected_wedges": (m.get("cone") or {}).get("n_rejected_wedges"),
+        "n_piles": full.get("n_piles", 1),
+        "pile_sd_deg": full.get("pile_sd_deg"),
         "pile_height_mm": None if m.get("pile_height_m") is None else round(1e3 * m["pile_height_m"], 2),
         "n_particles": res.n_particles,
         "n_bodies": res.n_bodies,
         "lost_spheres": res.lost_spheres,
         "broken_bonds": res.broken_bonds,
         "wall_time_s": round(res.wall_time_s, 2),
+        # CPU seconds of this process: the run's cost even when other processes share the core
+        "cpu_time_s": round(cpu, 2),
         "phase_wall_times_s": full["phase_wall_times_s"],
         "phase_times_s": full["phase_times_s"],
         "simulated_time_s": round(res.simulated_time_s, 4),
@@ -125,6 +133,7 @@ def main() -> None:
     distinct = sorted((r for r in runs if r["seed"] in order), key=lambda r: order[r["seed"]])
     distinct = list({r["seed"]: r for r in distinct}.values())
     walls = [r["wall_time_s"] for r in distinct]
+    cpus = [r["cpu_time_s"] for r in distinct]
     out = {
         "config": args.config,
         "overrides": args.overrides,
@@ -139,6 +148,7 @@ def main() -> None:
         "wall_time_median_s": float(statistics.median(walls)),
         "wall_time_mean_s": float(np.mean(walls)),
         "wall_time_range_s": [min(walls), max(walls)],
+        "cpu_time_median_s": float(statistics.median(cpus)),
         "total_wall_time_s": round(time.perf_counter() - t0, 1),
     }
     if args.repeat_first:

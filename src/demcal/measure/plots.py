@@ -48,8 +48,16 @@ def _draw_direction(ax, fit, sign: float, colour: str, label: str) -> None:
             fontsize=9, color=colour, bbox=dict(boxstyle="round", fc="white", ec=colour, alpha=0.85),
         )
     else:
-        ax.text(0.98 if sign > 0 else 0.02, 0.9, f"{label}: no fit", transform=ax.transAxes,
-                ha="right" if sign > 0 else "left", color=colour)
+        reason = getattr(fit, "rejected", None) or "no fit"
+        fitted = getattr(fit, "fitted_angle_deg", float("nan"))
+        if math.isfinite(fitted) and fit.used.any():
+            # the rejected line, for the record (not part of any mean)
+            lo, hi = fit.fit_range_m
+            d = np.array([lo, hi])
+            ax.plot(d * mm * sign, (fit.intercept_m + fit.slope * d) * mm, ":", color="0.4", lw=1.2)
+            reason = f"{fitted:.1f}° rejected: {reason}"
+        ax.text(0.98 if sign > 0 else 0.02, 0.9, f"{label}: {reason}", transform=ax.transAxes,
+                ha="right" if sign > 0 else "left", color=colour, fontsize=8, wrap=True)
 
 
 def plot_side_view(measurement, path, positions=None, radii=None, title: str | None = None) -> Path:
@@ -96,10 +104,16 @@ def plot_side_view(measurement, path, positions=None, radii=None, title: str | N
         ax.set_ylabel("height above plate (mm)")
         ax.set_title(f"{name} section through the centre (slab ±{half * mm:.1f} mm)", fontsize=10)
     heading = title or "Repose angle"
+    whole = ""
+    if getattr(m, "wedges", ()):
+        whole = (f"\nwhole surface: wedges {m.cone_mean_deg:.2f} ± {m.cone_sd_deg:.2f}° "
+                 f"({len(m.wedges) - m.n_rejected_wedges} of {len(m.wedges)} accepted), "
+                 f"equal-area {m.level.angle_deg:.2f}°")
     fig.suptitle(
         f"{heading}: {m.angle_deg:.2f}° (mean of +X {m.angle_x_deg:.2f}° and +Y {m.angle_y_deg:.2f}°); "
-        f"all round {m.all_round_mean_deg:.2f} ± {m.all_round_sd_deg:.2f}°, n = {m.n_particles}",
-        fontsize=11,
+        f"all round {m.all_round_mean_deg:.2f} ± {m.all_round_sd_deg:.2f}° "
+        f"({len(m.sectors) - m.n_rejected_sectors} of {len(m.sectors)} sectors), n = {m.n_particles}{whole}",
+        fontsize=10,
     )
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -133,15 +147,29 @@ def plot_height_map(measurement, path, title: str | None = None) -> Path:
                     color="white", fontsize=8, ha="center", va="center",
                     bbox=dict(boxstyle="round", fc="black", alpha=0.5))
     ax.plot(cx, cy, "r+", ms=12, mew=2)
+    axis = getattr(m, "cone_axis", None)
+    if axis is not None:
+        ax.plot(axis.x_m * mm, axis.y_m * mm, "x", color="orange", ms=10, mew=2, label="cone axis")
     ax.set_xlabel("x (mm)")
     ax.set_ylabel("y (mm)")
     ax.set_title(f"top view; centre ({cx:.1f}, {cy:.1f}) mm; red: fitted slope bands", fontsize=10)
     az = m.sector_azimuths_deg
     ang = m.sector_angles_deg
     ax2.plot(az, ang, "o-", color="tab:green", ms=4, label="sectors")
+    rejected = [f for f in m.sectors if getattr(f, "rejected", None) and math.isfinite(f.fitted_angle_deg)]
+    if rejected:
+        ax2.plot([f.azimuth_deg for f in rejected], [f.fitted_angle_deg for f in rejected], "x", color="0.4",
+                 ms=6, label="sectors rejected (fitted value)")
     if math.isfinite(m.all_round_mean_deg):
         ax2.axhline(m.all_round_mean_deg, color="tab:green", ls="--", lw=1,
                     label=f"all-round mean {m.all_round_mean_deg:.2f} ± {m.all_round_sd_deg:.2f}°")
+    wedges = getattr(m, "wedges", ())
+    if wedges:
+        ax2.plot([w.azimuth_deg for w in wedges], [w.angle_deg for w in wedges], "^-", color="tab:purple", ms=4,
+                 lw=0.8, label="wedges (whole surface)")
+        if math.isfinite(m.cone_mean_deg):
+            ax2.axhline(m.cone_mean_deg, color="tab:purple", ls="--", lw=1,
+                        label=f"wedge mean {m.cone_mean_deg:.2f} ± {m.cone_sd_deg:.2f}°")
     for name, fit in m.directions.items():
         ax2.plot(fit.azimuth_deg, fit.angle_deg, "s", color="red", ms=7)
         ax2.annotate(name.upper(), (fit.azimuth_deg, fit.angle_deg), textcoords="offset points", xytext=(4, 6),

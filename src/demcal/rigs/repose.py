@@ -74,8 +74,8 @@ ProgressCallback = Callable[[ReposeProgress], None]
 class ReposeResult:
     """One virtual repose test: the measured pile and how the run went."""
 
-    measurement: Any  # demcal.measure.ReposeMeasurement
-    angle_deg: float
+    measurement: Any  # demcal.measure.ReposeMeasurement (of the first pile when there are several)
+    angle_deg: float  # the paper's +X/+Y reading (the mean over the piles)
     n_particles: int  # spheres on the plate at the end (what the measurement saw)
     n_bodies: int  # leaves (bonded templates) or spheres generated
     wall_time_s: float
@@ -96,15 +96,18 @@ class ReposeResult:
     config_name: str
     device: str
     files: dict[str, str] = field(default_factory=dict)
+    pile_measurements: tuple = ()  # every pile's ReposeMeasurement (rig.n_piles of them)
 
     def to_dict(self) -> dict[str, Any]:
-        m = self.measurement.to_dict() if hasattr(self.measurement, "to_dict") else {}
+        piles = [pm.to_dict() for pm in (self.pile_measurements or (self.measurement,)) if hasattr(pm, "to_dict")]
+        m = piles[0] if len(piles) == 1 else {}
         out: dict[str, Any] = {
             "angle_deg": _json_float(self.angle_deg),
-            "angle_x_deg": m.get("angle_x_deg"),
-            "angle_y_deg": m.get("angle_y_deg"),
-            "angle_all_round_deg": m.get("angle_all_round_deg"),
-            "angle_all_round_sd_deg": m.get("angle_all_round_sd_deg"),
+            **{key: _pile_mean(piles, key) for key in PILE_READINGS if key != "angle_deg"},
+            "angle_all_round_sd_deg": m.get("angle_all_round_sd_deg") if m else _pile_sd(piles, "angle_all_round_deg"),
+            "angle_cone_sd_deg": m.get("angle_cone_sd_deg") if m else _pile_sd(piles, "angle_cone_deg"),
+            "n_rejected_sectors": sum(p.get("n_rejected_sectors") or 0 for p in piles),
+            "n_piles": len(piles),
             "n_particles": self.n_particles,
             "n_bodies": self.n_bodies,
             "wall_time_s": round(self.wall_time_s, 3),
@@ -122,9 +125,34 @@ class ReposeResult:
             "config": self.config_name,
             "device": self.device,
             "files": self.files,
-            "measurement": m,
+            "measurement": piles[0] if piles else {},
         }
+        if len(piles) > 1:
+            # each pile's readings; the sd over piles is the run's own replicate spread
+            out["piles"] = [{key: p.get(key) for key in (*PILE_READINGS, "n_particles", "pile_height_m",
+                                                         "n_rejected_sectors")} for p in piles]
+            out["pile_sd_deg"] = {key: _pile_sd(piles, key) for key in PILE_READINGS}
         return out
+
+
+# the readings a run reports, each the mean over its piles (demcal.measure.ReposeMeasurement.to_dict keys)
+PILE_READINGS = ("angle_deg", "angle_x_deg", "angle_y_deg", "angle_all_round_deg", "angle_cone_deg", "angle_level_deg")
+
+
+def _pile_values(piles: list[dict], key: str) -> np.ndarray:
+    v = np.array([np.nan if p.get(key) is None else p[key] for p in piles], dtype=float)
+    return v[np.isfinite(v)]
+
+
+def _pile_mean(piles: list[dict], key: str) -> float | None:
+    """Mean of a reading over the piles that have it (an unmeasured pile is left out)."""
+    v = _pile_values(piles, key)
+    return float(v.mean()) if v.size else None
+
+
+def _pile_sd(piles: list[dict], key: str) -> float | None:
+    v = _pile_values(piles, key)
+    return float(v.std(ddof=1)) if v.size > 1 else None
 
 
 def _json_float(x: float) -> float | None:
@@ -211,6 +239,25 @@ def rig_walls(cfg: ReposeConfig) -> tuple[WallMesh, WallMesh]:
     return cyl, plate
 
 
+def pile_offsets(cfg: ReposeConfig) -> np.ndarray:
+    """(n_piles, 3) centre of each pile's cylinder and plate square: a row along x, one plate apart."""
+    n, side = cfg.rig.n_piles, cfg.rig.plate_size_mm * 1e-3
+    x = (np.arange(n) - 0.5 * (n - 1)) * side
+    return np.column_stack([x, np.zeros(n), np.zeros(n)])
+
+
+def pile_seed(seed: int, pile: int) -> int:
+    """The plant seed of one pile: the run's seed for the first (a one-pile run is unchanged), an
+    independent stream (numpy SeedSequence of (seed, pile)) for the others."""
+    if pile == 0:
+        return int(seed)
+    return int(np.random.SeedSequence([int(seed), int(pile)]).generate_state(1)[0])
+
+
+def _translated(mesh: WallMesh, offset: np.ndarray, name: str) -> WallMesh:
+    return WallMesh(name=name, vertices=mesh.vertices + offset[None, :], faces=mesh.faces)
+
+
 def default_time_step(cfg: ReposeConfig, species: list[Species]) -> float:
     """rayleigh_fraction x the Rayleigh step of the smallest sphere (tea is far softer than PVC)."""
     tea = cfg.materials.tea
@@ -225,7 +272,8 @@ def default_time_step(cfg: ReposeConfig, species: list[Species]) -> float:
 def measure_options(cfg: ReposeConfig) -> dict[str, Any]:
     """Keyword arguments for measure_repose_angle from the [measure] section (SI)."""
     mc = cfg.measure
-    opts: dict[str, Any] = {"n_sectors": mc.n_sectors, "min_points": mc.min_points}
+    opts: dict[str, Any] = {"n_sectors": mc.n_sectors, "min_points": mc.min_points, "min_r2": mc.min_r2,
+                            "min_span_fraction": mc.min_span_fraction, "n_wedges": mc.n_wedges}
     if mc.bin_width_mm is not None:
         opts["bin_width"] = mc.bin_width_mm * 1e-3
     if mc.strip_half_width_mm is not None:
@@ -263,16 +311,22 @@ class _Run:
         cfg = self.cfg
         self.species = build_species(cfg)
         self.region = factory_region(cfg, self.species)
-        self.factory = ParticleFactory(
-            self.species,
-            self.region,
-            cfg.particles.total_mass,
-            schedule_kind=cfg.factory.schedule,
-            seed=self.seed,
-            clearance_radii=cfg.factory.clearance_radii,
-            max_attempts=cfg.factory.max_attempts,
-            initial_speed=cfg.factory.initial_speed,
-        )
+        self.offsets = pile_offsets(cfg)
+        self.factories: list[ParticleFactory] = []
+        for k in range(cfg.rig.n_piles):
+            first = sum(f.planned_bodies for f in self.factories)
+            self.factories.append(ParticleFactory(
+                self.species,
+                self.region,
+                cfg.particles.total_mass,
+                schedule_kind=cfg.factory.schedule,
+                seed=pile_seed(self.seed, k),
+                clearance_radii=cfg.factory.clearance_radii,
+                max_attempts=cfg.factory.max_attempts,
+                initial_speed=cfg.factory.initial_speed,
+                first_body_id=first,
+            ))
+        self.factory = self.factories[0]
         tea_c, pvc_c = cfg.materials.tea, cfg.materials.pvc
         self.tea, self.pvc = tea_c.name, pvc_c.name
         if self.tea == self.pvc:
@@ -297,22 +351,51 @@ class _Run:
             for c in names[i:]:
                 b.set_interaction(a, c, tea_tea)
         self.cylinder, self.plate = rig_walls(cfg)
-        b.add_wall("cylinder", self.cylinder.vertices, self.cylinder.faces, material=self.pvc)
-        b.add_wall("plate", self.plate.vertices, self.plate.faces, material=self.pvc)
-        b.reserve(self.factory.planned_spheres)
-        if self.factory.planned_bonds:
-            b.reserve_bonds(self.factory.planned_bonds)
+        n = len(self.offsets)
+        self.cylinder_names = ["cylinder"] if n == 1 else [f"cylinder{k}" for k in range(n)]
+        for name, offset in zip(self.cylinder_names, self.offsets):
+            cyl = _translated(self.cylinder, offset, name)
+            b.add_wall(name, cyl.vertices, cyl.faces, material=self.pvc)
+        # one plate wall: the squares of the piles side by side
+        nv = self.plate.vertices.shape[0]
+        plate_v = np.concatenate([self.plate.vertices + o[None, :] for o in self.offsets])
+        plate_f = np.concatenate([self.plate.faces + k * nv for k in range(n)])
+        b.add_wall("plate", plate_v, plate_f, material=self.pvc)
+        b.reserve(self.planned_spheres)
+        if self.planned_bonds:
+            b.reserve_bonds(self.planned_bonds)
         half = cfg.rig.plate_size_mm * 0.5e-3
         margin = cfg.solver.domain_margin_mm * 1e-3
         reach = max(sp.max_extent for sp in self.species)
         top = self.region.z_high + reach + margin
-        b.set_domain((-half - margin, -half - margin, -margin), (half + margin, half + margin, top))
+        x_lo, x_hi = float(self.offsets[0, 0]) - half, float(self.offsets[-1, 0]) + half
+        b.set_domain((x_lo - margin, -half - margin, -margin), (x_hi + margin, half + margin, top))
         model = b.finalize(device=cfg.solver.device)
         dt = cfg.solver.dt if cfg.solver.dt is not None else default_time_step(cfg, self.species)
         self.sim = Simulation(model, dt=dt, rayleigh_fraction=cfg.solver.rayleigh_fraction, seed=self.seed,
                               rolling_model=cfg.solver.rolling_model,
                               rolling_reversal_cap=cfg.solver.rolling_reversal_cap)
         self.total_estimate = self._estimate_total()
+
+    @property
+    def planned_spheres(self) -> int:
+        return sum(f.planned_spheres for f in self.factories)
+
+    @property
+    def planned_bonds(self) -> int:
+        return sum(f.planned_bonds for f in self.factories)
+
+    @property
+    def generated_mass(self) -> float:
+        return sum(f.generated_mass for f in self.factories)
+
+    @property
+    def generated_bodies(self) -> int:
+        return sum(f.generated_bodies for f in self.factories)
+
+    def pile_index(self, positions: np.ndarray) -> np.ndarray:
+        """Which pile's plate square each position lies over (nearest pile centre along x)."""
+        return np.argmin(np.abs(positions[:, 0, None] - self.offsets[None, :, 0]), axis=1)
 
     def _estimate_total(self) -> float:
         cfg = self.cfg
@@ -369,17 +452,19 @@ class _Run:
         raise DemcalError(f"{message}; partial state saved to {', '.join(saved)}", field=field_name)
 
     # -- phases -----------------------------------------------------------------------
-    def _insert(self, batch) -> None:
-        """Insert a batch, one engine call per stream (material and bond parameters differ)."""
+    def _insert(self, batch, offset: np.ndarray | None = None) -> None:
+        """Insert a batch (shifted by its pile's ``offset``), one engine call per stream (material
+        and bond parameters differ)."""
         if batch.n_spheres == 0:
             return
+        shift = np.zeros(3) if offset is None else np.asarray(offset, dtype=float)
         for k in np.unique(batch.sphere_species):
             mask = batch.sphere_species == k
             local = np.cumsum(mask) - 1  # batch index -> index within this stream's block
             keep = mask[batch.bonds[:, 0]] if batch.bonds.shape[0] else np.zeros(0, dtype=bool)
             bonds = local[batch.bonds[keep]] if np.any(keep) else None
             self.sim.insert_spheres(
-                batch.positions[mask],
+                batch.positions[mask] + shift[None, :],
                 batch.radii[mask],
                 self.species_material[k],
                 velocities=batch.velocities[mask],
@@ -392,19 +477,26 @@ class _Run:
         ph, f = self.cfg.phases, self.cfg.factory
         t0 = self.sim.time
         limit = ph.fill_time_limit_s
-        while not self.factory.done:
-            if self.sim.n_active:
-                batch = self.factory.insert_due(self.sim.time, self.sim.positions(), self.sim.radii())
-            else:
-                batch = self.factory.insert_due(self.sim.time, np.zeros((0, 3)), np.zeros(0))
-            self._insert(batch)
-            if self.factory.done:
+        while not all(fac.done for fac in self.factories):
+            positions = self.sim.positions() if self.sim.n_active else np.zeros((0, 3))
+            radii = self.sim.radii() if self.sim.n_active else np.zeros(0)
+            owner = self.pile_index(positions)
+            for k, (fac, offset) in enumerate(zip(self.factories, self.offsets)):
+                if fac.done:
+                    continue
+                # each plant sees its own pile, in its own frame (cylinder axis at the origin)
+                mine = owner == k
+                batch = fac.insert_due(self.sim.time, positions[mine] - offset[None, :], radii[mine])
+                self._insert(batch, offset)
+            if all(fac.done for fac in self.factories):
                 break
             if self.sim.time - t0 >= limit:
+                planned = sum(fac.planned_mass for fac in self.factories)
+                pending = sum(fac.pending_count() for fac in self.factories)
                 self.fail(
                     "fill", "phases.fill_time_limit_s",
-                    f"only {self.factory.generated_mass * 1e3:.4g} of {self.factory.planned_mass * 1e3:.4g} g "
-                    f"generated in {limit:g} s ({self.factory.pending_count()} bodies found no free place "
+                    f"only {self.generated_mass * 1e3:.4g} of {planned * 1e3:.4g} g "
+                    f"generated in {limit:g} s ({pending} bodies found no free place "
                     "in the factory region); raise the limit, enlarge the region (factory.box_height_mm, "
                     "factory.region='box') or lower the mass rates",
                 )
@@ -440,11 +532,20 @@ class _Run:
         self.phase_times[phase] = self.sim.time - t0
 
     def pile_top(self) -> float:
+        """Highest sphere top near any cylinder (within 1.5 inner radii of its axis)."""
         pos, rad = self.sim.positions(), self.sim.radii()
-        inside = np.hypot(pos[:, 0], pos[:, 1]) <= self.cfg.rig.cylinder_inner_radius * 1.5
+        rel = pos[:, None, :2] - self.offsets[None, :, :2]
+        inside = np.min(np.hypot(rel[..., 0], rel[..., 1]), axis=1) <= self.cfg.rig.cylinder_inner_radius * 1.5
         if not np.any(inside):
             return 0.0
         return float(np.max(pos[inside, 2] + rad[inside]))
+
+    def cylinder_bottom(self) -> float:
+        return min(float(np.min(self.sim.wall_vertices(name)[:, 2])) for name in self.cylinder_names)
+
+    def set_cylinder_speed(self, speed: float) -> None:
+        for name in self.cylinder_names:
+            self.sim.set_wall_velocity(name, (0.0, 0.0, speed))
 
     def lift(self) -> None:
         rig, ph = self.cfg.rig, self.cfg.phases
@@ -456,14 +557,14 @@ class _Run:
         limit = nominal + ph.lift_time_margin_s
         # the estimate now knows the real lift distance
         self.total_estimate = self.sim.time + nominal + max(ph.rest_min_time_s, 0.2)
-        self.sim.set_wall_velocity("cylinder", (0.0, 0.0, rig.lift_speed))
-        # run to the nominal clearance in check-sized chunks (progress), then verify it
-        while self.sim.time - t0 < nominal - 1e-12:
-            self.sim.run(min(ph.check_interval_s, nominal - (self.sim.time - t0)))
+        self.set_cylinder_speed(rig.lift_speed)
+        # lift in check-sized chunks until the cylinder bottom clears the pile as it is now (a pile
+        # that slumps during the lift is cleared early; beyond that the cylinder touches nothing)
+        while True:
+            self.sim.run(ph.check_interval_s)
             self._maybe_vtu()
             self.report("lift", self.sim.time - t0, limit)
-        while True:
-            bottom = float(np.min(self.sim.wall_vertices("cylinder")[:, 2]))
+            bottom = self.cylinder_bottom()
             if bottom >= self.pile_top() + clearance:
                 break
             if self.sim.time - t0 >= limit:
@@ -473,9 +574,7 @@ class _Run:
                     f"({self.pile_top() * 1e3:.1f} mm) + rig.lift_clearance_mm within {limit:.3g} s; "
                     "particles may be stuck in the cylinder (wall friction) -- raise the margin",
                 )
-            self.sim.run(ph.check_interval_s)
-            self.report("lift", self.sim.time - t0, limit)
-        self.sim.set_wall_velocity("cylinder", (0.0, 0.0, 0.0))
+        self.set_cylinder_speed(0.0)
         self.phase_times["lift"] = self.sim.time - t0
         self.total_estimate = self.sim.time + max(ph.rest_min_time_s, 0.2)
 
@@ -497,7 +596,11 @@ class _Run:
         if self.cfg.output.pictures:
             from demcal.rigs.pictures import write_pile_pictures
 
-            self.files.update(write_pile_pictures(measurement, pos, rad, out, title=self.cfg.name))
+            measurements = measurement if isinstance(measurement, (list, tuple)) else [measurement]
+            for k, m in enumerate(measurements):
+                where = out if k == 0 else out / f"pile{k}"
+                files = write_pile_pictures(m, pos, rad, where, title=self.cfg.name if k == 0 else f"{self.cfg.name}, pile {k}")
+                self.files.update(files if k == 0 else {f"pile{k}_{key}": v for key, v in files.items()})
         (out / "config.json").write_text(json.dumps(self.cfg.to_toml_dict(), indent=2))
         self.files["config"] = str(out / "config.json")
 
@@ -538,17 +641,27 @@ def run_repose_test(
     positions, radii, body_ids = sim.positions(), sim.radii(), sim.body_ids()
     # spheres that rolled over the plate edge (below it, or outside its square) are not part of the pile
     half_plate = cfg.rig.plate_size_mm * 0.5e-3
-    on_plate = (positions[:, 2] > -radii) & np.all(np.abs(positions[:, :2]) <= half_plate + radii[:, None], axis=1)
-    measurement = measure_repose_angle(positions[on_plate], radii[on_plate], plate_z=0.0, **measure_options(cfg))
+    owner = run.pile_index(positions)
+    local = positions[:, :2] - run.offsets[owner, :2]
+    on_plate = (positions[:, 2] > -radii) & np.all(np.abs(local) <= half_plate + radii[:, None], axis=1)
+    # each pile measured on its own plate square
+    measurements = tuple(
+        measure_repose_angle(positions[on_plate & (owner == k)], radii[on_plate & (owner == k)], plate_z=0.0,
+                             **measure_options(cfg))
+        for k in range(len(run.offsets))
+    )
+    measurement = measurements[0]
+    paper = np.array([pm.angle_deg for pm in measurements], dtype=float)
     run.phase_wall["measure"] = _time.perf_counter() - w
     run.report("measure", 0.0, 0.0)
 
     it = cfg.interactions
     result = ReposeResult(
         measurement=measurement,
-        angle_deg=float(measurement.angle_deg),
-        n_particles=int(measurement.n_particles),
-        n_bodies=int(run.factory.generated_bodies),
+        # the paper's reading, the mean over the piles that have it
+        angle_deg=float(np.mean(paper[np.isfinite(paper)])) if np.isfinite(paper).any() else float("nan"),
+        n_particles=int(sum(pm.n_particles for pm in measurements)),
+        n_bodies=int(run.generated_bodies),
         wall_time_s=0.0,
         simulated_time_s=float(sim.time),
         phase_times=dict(run.phase_times),
@@ -559,17 +672,18 @@ def run_repose_test(
         seed=int(seed),
         dt=float(sim.dt),
         step_count=int(sim.step_count),
-        generated_mass_kg=float(run.factory.generated_mass),
-        lost_spheres=int(run.factory.planned_spheres - np.count_nonzero(on_plate)),
+        generated_mass_kg=float(run.generated_mass),
+        lost_spheres=int(run.planned_spheres - np.count_nonzero(on_plate)),
         intact_bonds=int(sim.bond_count()),
         broken_bonds=int(sim.broken_bond_count()),
         parameters={name: float(getattr(it, name)) for name in INTERACTION_PARAMETERS},
         config_name=cfg.name,
         device=cfg.solver.device,
         files=run.files,
+        pile_measurements=measurements,
     )
     if out is not None:
-        run.write_outputs(measurement, {})
+        run.write_outputs(measurements, {})
     wall = _time.perf_counter() - wall0
     result = _replace(result, wall_time_s=wall, files=dict(run.files))
     if out is not None:

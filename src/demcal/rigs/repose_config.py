@@ -57,6 +57,10 @@ class RigConfig(_Section):
     lift_speed: float = Field(0.2, gt=0, description="m/s, cylinder lifting speed (paper 0.2 m/s)")
     # The lift ends when the cylinder bottom is this far above the pile top.
     lift_clearance_mm: float = Field(10.0, ge=0)
+    # Independent piles in one run: n_piles cylinders in a row along x, each on its own
+    # plate_size_mm square, each filled by its own plant (its own seed); the run's angles are
+    # the means over the piles (the paper's physical angle is the mean of 10 tests).
+    n_piles: int = Field(1, ge=1, le=16)
 
     @property
     def cylinder_inner_radius(self) -> float:
@@ -270,6 +274,18 @@ class MeasureConfig(_Section):
     bin_width_mm: float | None = Field(None, gt=0)
     strip_half_width_mm: float | None = Field(None, gt=0)
     min_points: int = Field(5, ge=3)
+    # a flank whose line has R^2 below min_r2, or drops less than min_span_fraction x the pile
+    # height (a plateau), is rejected with its reason and left out of every mean
+    min_r2: float = Field(0.5, ge=0, lt=1)
+    min_span_fraction: float = Field(0.25, ge=0, lt=1)
+    # whole-surface reading (angle_cone_deg): wedges of the height map about a fitted cone axis; 0 = off
+    n_wedges: int = Field(24, ge=0)
+
+    @model_validator(mode="after")
+    def _wedges(self) -> "MeasureConfig":
+        if 0 < self.n_wedges < 4:
+            raise ValueError(f"n_wedges={self.n_wedges}: use 0 (no whole-surface reading) or at least 4")
+        return self
 
 
 class OutputConfig(_Section):

@@ -1,0 +1,66 @@
+"""Several independent piles in one run (rig.n_piles), on the tiny preset.
+
+Checked from outside: every pile gets the configured mass, the piles do not mix (each plate
+square holds its own pile), the first pile of a two-pile run is a different random draw
+from the second, the run's readings are the means over its piles, and the one-pile run is
+what rig.n_piles = 1 was before (the first pile uses the run's own seed).
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from demcal.rigs.repose import load_repose_config, pile_offsets, pile_seed, run_repose_test
+
+pytest.importorskip("demcal.dem.simulation")
+
+
+@pytest.fixture(scope="module")
+def two_piles(tmp_path_factory):
+    out = tmp_path_factory.mktemp("piles")
+    cfg = load_repose_config("repose-tiny", {"rig.n_piles": 2})
+    return cfg, run_repose_test(cfg, seed=1, out_dir=out), out
+
+
+def test_two_piles_each_get_their_mass_and_stay_apart(two_piles):
+    cfg, res, _ = two_piles
+    assert len(res.pile_measurements) == 2
+    offsets = pile_offsets(cfg)
+    assert offsets[1, 0] - offsets[0, 0] == pytest.approx(cfg.rig.plate_size_mm * 1e-3)
+    rho = cfg.materials.tea.density
+    r_max = cfg.particles.spheres.radius_bounds()[1]
+    heaviest = rho * 4 / 3 * math.pi * r_max**3
+    assert abs(res.generated_mass_kg - 2 * cfg.particles.total_mass) <= heaviest + 1e-12
+    half = cfg.rig.plate_size_mm * 0.5e-3
+    for k, m in enumerate(res.pile_measurements):
+        # each pile stands on its own plate square, round its own cylinder's axis
+        assert abs(m.centre[0] - offsets[k, 0]) < half and abs(m.centre[1]) < half
+        assert np.hypot(*(m.centre - offsets[k, :2])) < 2 * cfg.rig.cylinder_inner_radius
+        assert m.n_particles > 0.8 * res.n_particles / 2
+    assert sum(m.n_particles for m in res.pile_measurements) == res.n_particles
+    # two independent draws: the piles differ
+    a, b = (m.all_round_mean_deg for m in res.pile_measurements)
+    assert a != b
+
+
+def test_two_pile_readings_are_the_means(two_piles):
+    _, res, out = two_piles
+    d = res.to_dict()
+    assert d["n_piles"] == 2 and len(d["piles"]) == 2
+    for key in ("angle_all_round_deg", "angle_cone_deg", "angle_level_deg"):
+        values = [p[key] for p in d["piles"] if p[key] is not None]
+        assert d[key] == pytest.approx(np.mean(values))
+        assert d["pile_sd_deg"][key] == pytest.approx(np.std(values, ddof=1))
+    paper = np.array([m.angle_deg for m in res.pile_measurements])
+    if np.isfinite(paper).any():
+        assert res.angle_deg == pytest.approx(np.mean(paper[np.isfinite(paper)]))
+    else:  # both piles had a rejected +X or +Y flank: the paper's reading is missing, not made up
+        assert np.isnan(res.angle_deg)
+    assert (out / "side_view.png").is_file() and (out / "pile1" / "side_view.png").is_file()
+
+
+def test_pile_seeds_first_is_the_run_seed_others_independent():
+    assert pile_seed(7, 0) == 7
+    seeds = {pile_seed(7, k) for k in range(1, 6)} | {pile_seed(8, k) for k in range(1, 6)}
+    assert len(seeds) == 10 and 7 not in seeds and 8 not in seeds
