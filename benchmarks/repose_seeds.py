@@ -106,11 +106,25 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=1, help="runs at a time (one process each)")
     ap.add_argument("--save", default=None, help="folder for each seed's final pile and result JSON")
     ap.add_argument("--jsonl", default=None, help="append each run's JSON line to this file")
+    ap.add_argument("--summarize", default=None, metavar="JSONL",
+                    help="run nothing: summarise the lines of an earlier --jsonl file (those of --design, "
+                         "or of --config and --set, for --seeds)")
+    ap.add_argument("--design", default=None, help="with --summarize: the lines with this 'design' name")
     args = ap.parse_args()
     overrides = parse_override_pairs(args.overrides)
     seeds = list(args.seeds) + ([args.seeds[0]] if args.repeat_first else [])
     t0 = time.perf_counter()
     runs: list[dict] = []
+    if args.summarize:
+        for line in Path(args.summarize).read_text().splitlines():
+            rec = json.loads(line)
+            same = (rec.get("design") == args.design) if args.design else (
+                rec.get("config") == args.config and sorted(rec.get("overrides", [])) == sorted(args.overrides))
+            if same and rec.get("seed") in args.seeds and "error" not in rec:
+                runs.append(rec)
+        if not runs:
+            raise SystemExit(f"no runs of that design/config for seeds {args.seeds} in {args.summarize}")
+        seeds = []
 
     def done(record: dict) -> None:
         record = {"config": args.config, "overrides": args.overrides, **record}
@@ -121,7 +135,9 @@ def main() -> None:
             with open(args.jsonl, "a") as fh:
                 fh.write(line + "\n")
 
-    if args.jobs <= 1:
+    if not seeds:
+        pass
+    elif args.jobs <= 1:
         for seed in seeds:
             done(run_one(args.config, overrides, seed, args.save))
     else:
@@ -133,7 +149,7 @@ def main() -> None:
     distinct = sorted((r for r in runs if r["seed"] in order), key=lambda r: order[r["seed"]])
     distinct = list({r["seed"]: r for r in distinct}.values())
     walls = [r["wall_time_s"] for r in distinct]
-    cpus = [r["cpu_time_s"] for r in distinct]
+    cpus = [r["cpu_time_s"] for r in distinct if r.get("cpu_time_s") is not None]
     out = {
         "config": args.config,
         "overrides": args.overrides,
@@ -148,9 +164,12 @@ def main() -> None:
         "wall_time_median_s": float(statistics.median(walls)),
         "wall_time_mean_s": float(np.mean(walls)),
         "wall_time_range_s": [min(walls), max(walls)],
-        "cpu_time_median_s": float(statistics.median(cpus)),
+        "cpu_time_median_s": float(statistics.median(cpus)) if cpus else None,
         "total_wall_time_s": round(time.perf_counter() - t0, 1),
     }
+    if args.summarize:
+        out["summarized_from"] = args.summarize
+        out["design"] = args.design
     if args.repeat_first:
         first = [r for r in runs if r["seed"] == args.seeds[0]]
         a, b = first[0]["angle_all_round_deg"], first[-1]["angle_all_round_deg"]

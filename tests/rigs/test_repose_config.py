@@ -96,6 +96,10 @@ def test_cli_style_pairs_parse_toml_values():
         ({"rig.plate_size_mm": 90.0}, "rig.plate_size_mm"),
         ({"particles.contact_radius_mm": 0.2}, "particles"),
         ({"factory.schedule": "sometimes"}, "factory.schedule"),
+        ({"rig.n_piles": 0}, "rig.n_piles"),
+        ({"measure.min_r2": 1.0}, "measure.min_r2"),
+        ({"measure.min_span_fraction": -0.1}, "measure.min_span_fraction"),
+        ({"measure.n_wedges": 2}, "measure"),
     ],
 )
 def test_impossible_values_name_the_field(overrides, field):
@@ -177,3 +181,16 @@ def test_rolling_settings_reach_the_rig_simulation(monkeypatch):
     with pytest.raises(_Stop):
         _Run(cfg, seed=0, out_dir=None, progress=None).build()
     assert seen["rolling_model"] == "cdt" and seen["rolling_reversal_cap"] is False
+
+
+def test_measure_section_reaches_the_measurement():
+    from demcal.rigs.repose import measure_options
+
+    cfg = load_repose_config("repose-quick", {"measure.min_r2": 0.3, "measure.min_span_fraction": 0.1,
+                                              "measure.n_wedges": 0})
+    opts = measure_options(cfg)
+    assert (opts["min_r2"], opts["min_span_fraction"], opts["n_wedges"]) == (0.3, 0.1, 0)
+    assert opts["n_sectors"] == 24
+    # the shipped quick preset: four 5 g piles in 80 mm cylinders, each its own plate square
+    quick = load_repose_config("repose-quick")
+    assert (quick.rig.n_piles, quick.particles.total_mass_g, quick.rig.cylinder_inner_diameter_mm) == (4, 5.0, 80.0)

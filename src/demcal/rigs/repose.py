@@ -100,12 +100,13 @@ class ReposeResult:
 
     def to_dict(self) -> dict[str, Any]:
         piles = [pm.to_dict() for pm in (self.pile_measurements or (self.measurement,)) if hasattr(pm, "to_dict")]
-        m = piles[0] if len(piles) == 1 else {}
         out: dict[str, Any] = {
             "angle_deg": _json_float(self.angle_deg),
             **{key: _pile_mean(piles, key) for key in PILE_READINGS if key != "angle_deg"},
-            "angle_all_round_sd_deg": m.get("angle_all_round_sd_deg") if m else _pile_sd(piles, "angle_all_round_deg"),
-            "angle_cone_sd_deg": m.get("angle_cone_sd_deg") if m else _pile_sd(piles, "angle_cone_deg"),
+            # spread round one pile (over its sectors / wedges), averaged over the piles; the spread
+            # between the piles of the run is pile_sd_deg
+            "angle_all_round_sd_deg": _pile_mean(piles, "angle_all_round_sd_deg"),
+            "angle_cone_sd_deg": _pile_mean(piles, "angle_cone_sd_deg"),
             "n_rejected_sectors": sum(p.get("n_rejected_sectors") or 0 for p in piles),
             "n_piles": len(piles),
             "n_particles": self.n_particles,
