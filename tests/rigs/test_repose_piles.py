@@ -64,3 +64,26 @@ def test_pile_seeds_first_is_the_run_seed_others_independent():
     assert pile_seed(7, 0) == 7
     seeds = {pile_seed(7, k) for k in range(1, 6)} | {pile_seed(8, k) for k in range(1, 6)}
     assert len(seeds) == 10 and 7 not in seeds and 8 not in seeds
+
+
+def test_rest_criterion_waits_for_the_pile_furthest_from_rest():
+    """Kinetic energy per mass is judged pile by pile: three piles at rest must not hide a fourth
+    still slumping (the average over the run would be a quarter of its value)."""
+    from types import SimpleNamespace
+
+    from demcal.rigs.repose import _Run
+
+    cfg = load_repose_config("repose-tiny", {"rig.n_piles": 4})
+    run = _Run(cfg, seed=0, out_dir=None, progress=None)
+    run.offsets = pile_offsets(cfg)
+    n = 10
+    pos = np.concatenate([np.tile(o, (n, 1)) + [0.0, 0.0, 0.01] for o in run.offsets])
+    vel = np.zeros_like(pos)
+    vel[3 * n:] = [0.0, 0.05, 0.0]    # the last pile moves at 5 cm/s, the others are at rest
+    m = np.full(len(pos), 2e-6)
+    run.sim = SimpleNamespace(positions=lambda: pos, velocities=lambda: vel, angular_velocities=lambda: np.zeros_like(pos),
+                              radii=lambda: np.full(len(pos), 1e-3), masses=lambda: m,
+                              kinetic_energy=lambda: float(0.5 * (m * (vel**2).sum(axis=1)).sum()))
+    # kinetic energy per mass of the moving pile: v^2 / 2
+    assert run.criterion_value() == pytest.approx(0.5 * 0.05**2)
+    assert run.criterion_value() > 3.9 * run.sim.kinetic_energy() / m.sum()

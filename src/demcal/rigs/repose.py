@@ -415,14 +415,24 @@ class _Run:
             )
 
     def criterion_value(self) -> float:
+        """The rest criterion's value: the fastest sphere's speed, or the kinetic energy per unit
+        mass -- of the pile furthest from rest when there are several (an average over the piles
+        would let one pile still slumping pass for at rest)."""
         ph = self.cfg.phases
         if ph.criterion == "max_speed":
             return float(self.sim.max_speed())
-        mass = float(np.sum(self.sim.masses()))
-        if mass <= 0:
-            return 0.0
-        # kinetic energy per unit mass, J/kg (translational + rotational)
-        return float(self.sim.kinetic_energy()) / mass
+        masses = self.sim.masses()
+        if len(self.offsets) == 1 or masses.size == 0:
+            mass = float(np.sum(masses))
+            # kinetic energy per unit mass, J/kg (translational + rotational)
+            return float(self.sim.kinetic_energy()) / mass if mass > 0 else 0.0
+        v, w, r = self.sim.velocities(), self.sim.angular_velocities(), self.sim.radii()
+        # kinetic energy of each sphere: 1/2 m v^2 + 1/2 I w^2, solid sphere I = 2/5 m r^2
+        energy = 0.5 * masses * (np.sum(v * v, axis=1) + 0.4 * r * r * np.sum(w * w, axis=1))
+        owner = self.pile_index(self.sim.positions())
+        pile_energy = np.bincount(owner, weights=energy, minlength=len(self.offsets))
+        pile_mass = np.bincount(owner, weights=masses, minlength=len(self.offsets))
+        return float(np.max(np.where(pile_mass > 0, pile_energy / np.where(pile_mass > 0, pile_mass, 1.0), 0.0)))
 
     def criterion_threshold(self) -> float:
         ph = self.cfg.phases
