@@ -87,3 +87,17 @@ def test_rest_criterion_waits_for_the_pile_furthest_from_rest():
     # kinetic energy per mass of the moving pile: v^2 / 2
     assert run.criterion_value() == pytest.approx(0.5 * 0.05**2)
     assert run.criterion_value() > 3.9 * run.sim.kinetic_energy() / m.sum()
+
+
+def test_each_pile_has_its_own_settle_lift_and_rest(two_piles):
+    """Several piles: each cylinder lifts when its own pile has settled and stops when it clears
+    its own pile; the run's phase times are the longest of each phase."""
+    cfg, res, _ = two_piles
+    times = res.pile_phase_times
+    assert len(times) == 2
+    for t in times:
+        assert t["settle"] >= cfg.phases.settle_min_time_s and t["rest"] >= cfg.phases.rest_min_time_s
+        assert t["lift"] >= cfg.rig.lift_clearance_mm * 1e-3 / cfg.rig.lift_speed
+    for phase in ("settle", "lift", "rest"):
+        assert res.phase_times[phase] == pytest.approx(max(t[phase] for t in times))
+    assert res.to_dict()["pile_phase_times_s"][1]["lift"] == pytest.approx(times[1]["lift"], abs=1e-6)

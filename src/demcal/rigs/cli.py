@@ -40,10 +40,15 @@ def repose_command(
         typer.echo(json.dumps(result.to_dict(), indent=2))
         return
     console = Console()
-    m = result.measurement
+    d = result.to_dict()
+
+    def f(key: str) -> str:
+        return "n/a" if d.get(key) is None else f"{d[key]:.2f}°"
+
+    piles = f" (means over {d['n_piles']} piles)" if d["n_piles"] > 1 else ""
     console.print(
-        f"[bold]repose angle {result.angle_deg:.2f}°[/bold] (+X {m.angle_x_deg:.2f}°, +Y {m.angle_y_deg:.2f}°; "
-        f"all round {m.all_round_mean_deg:.2f}° ± {m.all_round_sd_deg:.2f}°)"
+        f"[bold]repose angle {f('angle_deg')}[/bold] (+X {f('angle_x_deg')}, +Y {f('angle_y_deg')}); "
+        f"all round {f('angle_all_round_deg')}; whole surface {f('angle_cone_deg')}{piles}"
     )
     console.print(
         f"{result.n_particles} spheres in the pile, {result.n_bodies} bodies, "

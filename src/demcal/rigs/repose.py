@@ -97,6 +97,7 @@ class ReposeResult:
     device: str
     files: dict[str, str] = field(default_factory=dict)
     pile_measurements: tuple = ()  # every pile's ReposeMeasurement (rig.n_piles of them)
+    pile_phase_times: tuple = ()  # several piles: each pile's own settle / lift / rest durations, s
 
     def to_dict(self) -> dict[str, Any]:
         piles = [pm.to_dict() for pm in (self.pile_measurements or (self.measurement,)) if hasattr(pm, "to_dict")]
@@ -133,6 +134,7 @@ class ReposeResult:
             out["piles"] = [{key: p.get(key) for key in (*PILE_READINGS, "n_particles", "pile_height_m",
                                                          "n_rejected_sectors")} for p in piles]
             out["pile_sd_deg"] = {key: _pile_sd(piles, key) for key in PILE_READINGS}
+            out["pile_phase_times_s"] = [{k: round(v, 6) for k, v in t.items()} for t in self.pile_phase_times]
         return out
 
 
@@ -304,6 +306,7 @@ class _Run:
         self.files: dict[str, str] = {}
         self.vtu_index = 0
         self._next_vtu_time = 0.0
+        self.pile_phase_times: list[dict[str, float]] = []
 
     # -- setup ------------------------------------------------------------------------
     def build(self) -> None:
@@ -426,13 +429,24 @@ class _Run:
             mass = float(np.sum(masses))
             # kinetic energy per unit mass, J/kg (translational + rotational)
             return float(self.sim.kinetic_energy()) / mass if mass > 0 else 0.0
-        v, w, r = self.sim.velocities(), self.sim.angular_velocities(), self.sim.radii()
+        return float(np.max(self.pile_criterion_values()))
+
+    def pile_criterion_values(self) -> np.ndarray:
+        """The criterion of each pile on its own: its fastest sphere, or its kinetic energy per mass."""
+        n = len(self.offsets)
+        v = self.sim.velocities()
+        owner = self.pile_index(self.sim.positions())
+        if self.cfg.phases.criterion == "max_speed":
+            speed = np.sqrt(np.sum(v * v, axis=1))
+            out = np.zeros(n)
+            np.maximum.at(out, owner, speed)
+            return out
+        masses, w, r = self.sim.masses(), self.sim.angular_velocities(), self.sim.radii()
         # kinetic energy of each sphere: 1/2 m v^2 + 1/2 I w^2, solid sphere I = 2/5 m r^2
         energy = 0.5 * masses * (np.sum(v * v, axis=1) + 0.4 * r * r * np.sum(w * w, axis=1))
-        owner = self.pile_index(self.sim.positions())
-        pile_energy = np.bincount(owner, weights=energy, minlength=len(self.offsets))
-        pile_mass = np.bincount(owner, weights=masses, minlength=len(self.offsets))
-        return float(np.max(np.where(pile_mass > 0, pile_energy / np.where(pile_mass > 0, pile_mass, 1.0), 0.0)))
+        pile_energy = np.bincount(owner, weights=energy, minlength=n)
+        pile_mass = np.bincount(owner, weights=masses, minlength=n)
+        return np.where(pile_mass > 0, pile_energy / np.where(pile_mass > 0, pile_mass, 1.0), 0.0)
 
     def criterion_threshold(self) -> float:
         ph = self.cfg.phases
@@ -554,6 +568,70 @@ class _Run:
     def cylinder_bottom(self) -> float:
         return min(float(np.min(self.sim.wall_vertices(name)[:, 2])) for name in self.cylinder_names)
 
+    def pile_tops(self) -> np.ndarray:
+        """Highest sphere top near each cylinder (within 1.5 inner radii of its axis); 0 if none."""
+        pos, rad = self.sim.positions(), self.sim.radii()
+        rel = pos[:, None, :2] - self.offsets[None, :, :2]
+        near = np.hypot(rel[..., 0], rel[..., 1]) <= self.cfg.rig.cylinder_inner_radius * 1.5
+        top = np.where(near, (pos[:, 2] + rad)[:, None], 0.0)
+        return top.max(axis=0) if len(pos) else np.zeros(len(self.offsets))
+
+    def piles_in_step(self) -> None:
+        """Settle, lift and rest each pile on its own (several piles): a pile's cylinder lifts as soon
+        as that pile has settled and stops when it clears that pile; the run ends when every pile is
+        at rest. So each pile goes through the protocol of a one-pile run whatever the others do
+        (a shared lift time would give every pile of a run the same settling history)."""
+        ph, rig = self.cfg.phases, self.cfg.rig
+        n = len(self.offsets)
+        clearance = rig.lift_clearance_mm * 1e-3
+        state = ["settle"] * n
+        started = np.full(n, self.sim.time)
+        held = np.zeros(n, dtype=int)
+        lift_limit = np.zeros(n)
+        durations = {phase: np.zeros(n) for phase in ("settle", "lift", "rest")}
+        limits = {"settle": (ph.settle_min_time_s, ph.settle_time_limit_s, "phases.settle_time_limit_s"),
+                  "rest": (ph.rest_min_time_s, ph.rest_time_limit_s, "phases.rest_time_limit_s")}
+        threshold = self.criterion_threshold()
+        while any(st != "done" for st in state):
+            self.sim.run(ph.check_interval_s)
+            self._maybe_vtu()
+            now = self.sim.time
+            values = self.pile_criterion_values()
+            tops = self.pile_tops()
+            for k in range(n):
+                st, elapsed = state[k], now - started[k]
+                if st in limits:
+                    min_time, limit, field_name = limits[st]
+                    held[k] = held[k] + 1 if values[k] <= threshold else 0
+                    if held[k] >= ph.hold_checks and elapsed >= min_time:
+                        durations[st][k] = elapsed
+                        state[k], started[k], held[k] = ("lift" if st == "settle" else "done"), now, 0
+                        if st == "settle":
+                            lift_limit[k] = (tops[k] + clearance) / rig.lift_speed + ph.lift_time_margin_s
+                            self.sim.set_wall_velocity(self.cylinder_names[k], (0.0, 0.0, rig.lift_speed))
+                    elif elapsed >= limit:
+                        self.fail(st, field_name,
+                                  f"pile {k} was not {'settled' if st == 'settle' else 'at rest'} after {limit:g} s "
+                                  f"of the {st} phase: {values[k]:.3g} > {threshold:g}; raise the time limit "
+                                  "or the threshold")
+                elif st == "lift":
+                    bottom = float(np.min(self.sim.wall_vertices(self.cylinder_names[k])[:, 2]))
+                    if bottom >= tops[k] + clearance:
+                        self.sim.set_wall_velocity(self.cylinder_names[k], (0.0, 0.0, 0.0))
+                        durations["lift"][k] = elapsed
+                        state[k], started[k] = "rest", now
+                    elif elapsed >= lift_limit[k]:
+                        self.fail("lift", "phases.lift_time_margin_s",
+                                  f"cylinder {k}'s bottom ({bottom * 1e3:.1f} mm) did not clear its pile top "
+                                  f"({tops[k] * 1e3:.1f} mm) + rig.lift_clearance_mm within {lift_limit[k]:.3g} s; "
+                                  "particles may be stuck in the cylinder (wall friction) -- raise the margin")
+            slowest = min(state, key=("settle", "lift", "rest", "done").index)
+            self.report(slowest if slowest != "done" else "rest", now - started.min(), 0.0, float(values.max()))
+        # the longest of each phase over the piles; each pile's own in pile_phase_times
+        for phase, d in durations.items():
+            self.phase_times[phase] = float(d.max())
+        self.pile_phase_times = [{phase: float(durations[phase][k]) for phase in durations} for k in range(n)]
+
     def set_cylinder_speed(self, speed: float) -> None:
         for name in self.cylinder_names:
             self.sim.set_wall_velocity(name, (0.0, 0.0, speed))
@@ -644,9 +722,12 @@ def run_repose_test(
         run.phase_wall[phase] = _time.perf_counter() - w
 
     timed("fill", run.fill)
-    timed("settle", run.wait_until_still, "settle", ph.settle_min_time_s, ph.settle_time_limit_s, "phases.settle_time_limit_s")
-    timed("lift", run.lift)
-    timed("rest", run.wait_until_still, "rest", ph.rest_min_time_s, ph.rest_time_limit_s, "phases.rest_time_limit_s")
+    if len(run.offsets) == 1:
+        timed("settle", run.wait_until_still, "settle", ph.settle_min_time_s, ph.settle_time_limit_s, "phases.settle_time_limit_s")
+        timed("lift", run.lift)
+        timed("rest", run.wait_until_still, "rest", ph.rest_min_time_s, ph.rest_time_limit_s, "phases.rest_time_limit_s")
+    else:
+        timed("piles", run.piles_in_step)
 
     w = _time.perf_counter()
     positions, radii, body_ids = sim.positions(), sim.radii(), sim.body_ids()
@@ -692,6 +773,7 @@ def run_repose_test(
         device=cfg.solver.device,
         files=run.files,
         pile_measurements=measurements,
+        pile_phase_times=tuple(run.pile_phase_times),
     )
     if out is not None:
         run.write_outputs(measurements, {})
