@@ -101,3 +101,25 @@ def test_each_pile_has_its_own_settle_lift_and_rest(two_piles):
     for phase in ("settle", "lift", "rest"):
         assert res.phase_times[phase] == pytest.approx(max(t[phase] for t in times))
     assert res.to_dict()["pile_phase_times_s"][1]["lift"] == pytest.approx(times[1]["lift"], abs=1e-6)
+
+
+def test_starting_one_cylinder_leaves_the_others_where_they_are():
+    """Simulation.set_wall_velocity puts every other wall at the base of its current motion for the
+    next step; the rig sets every cylinder again, so a cylinder half-way up stays there while
+    another starts (else it dropped back onto its pile: overlaps of 54-87 % of a radius)."""
+    from demcal.rigs.repose import _Run
+
+    cfg = load_repose_config("repose-tiny", {"rig.n_piles": 3})
+    run = _Run(cfg, seed=0, out_dir=None, progress=None)
+    run.build()
+    run.set_cylinder_speed(0.2, pile=0)
+    run.sim.run(0.01)
+    run.set_cylinder_speed(0.2, pile=2)   # cylinder 0 is 2 mm up and still moving
+    device = run.sim.wall_offset.numpy()
+    for k, name in enumerate(run.cylinder_names):
+        w = run.sim.model.wall_index(name)
+        assert np.allclose(device[w], run.sim.wall_offset_of(name), atol=1e-7), k
+    assert run.sim.wall_offset_of(run.cylinder_names[0])[2] == pytest.approx(0.002, rel=0.01)
+    run.sim.run(0.01)
+    z = [run.sim.wall_offset_of(name)[2] for name in run.cylinder_names]
+    assert z == pytest.approx([0.004, 0.0, 0.002], rel=0.02, abs=1e-9)

@@ -357,6 +357,7 @@ class _Run:
         self.cylinder, self.plate = rig_walls(cfg)
         n = len(self.offsets)
         self.cylinder_names = ["cylinder"] if n == 1 else [f"cylinder{k}" for k in range(n)]
+        self.cylinder_speeds = np.zeros(n)
         for name, offset in zip(self.cylinder_names, self.offsets):
             cyl = _translated(self.cylinder, offset, name)
             b.add_wall(name, cyl.vertices, cyl.faces, material=self.pvc)
@@ -608,7 +609,7 @@ class _Run:
                         state[k], started[k], held[k] = ("lift" if st == "settle" else "done"), now, 0
                         if st == "settle":
                             lift_limit[k] = (tops[k] + clearance) / rig.lift_speed + ph.lift_time_margin_s
-                            self.sim.set_wall_velocity(self.cylinder_names[k], (0.0, 0.0, rig.lift_speed))
+                            self.set_cylinder_speed(rig.lift_speed, pile=k)
                     elif elapsed >= limit:
                         self.fail(st, field_name,
                                   f"pile {k} was not {'settled' if st == 'settle' else 'at rest'} after {limit:g} s "
@@ -617,7 +618,7 @@ class _Run:
                 elif st == "lift":
                     bottom = float(np.min(self.sim.wall_vertices(self.cylinder_names[k])[:, 2]))
                     if bottom >= tops[k] + clearance:
-                        self.sim.set_wall_velocity(self.cylinder_names[k], (0.0, 0.0, 0.0))
+                        self.set_cylinder_speed(0.0, pile=k)
                         durations["lift"][k] = elapsed
                         state[k], started[k] = "rest", now
                     elif elapsed >= lift_limit[k]:
@@ -632,9 +633,19 @@ class _Run:
             self.phase_times[phase] = float(d.max())
         self.pile_phase_times = [{phase: float(durations[phase][k]) for phase in durations} for k in range(n)]
 
-    def set_cylinder_speed(self, speed: float) -> None:
-        for name in self.cylinder_names:
-            self.sim.set_wall_velocity(name, (0.0, 0.0, speed))
+    def set_cylinder_speed(self, speed: float, pile: int | None = None) -> None:
+        """Lift speed of one pile's cylinder (or of all): every cylinder's velocity is set again.
+
+        ``Simulation.set_wall_velocity`` re-bases only the wall it is given and, for one step, puts
+        every other wall at its own base -- where its current motion started: a cylinder half-way
+        up would drop back onto its pile for one step. Setting each cylinder (at its own speed)
+        re-bases them all, so none moves but the one meant to."""
+        if pile is None:
+            self.cylinder_speeds[:] = speed
+        else:
+            self.cylinder_speeds[pile] = speed
+        for name, v in zip(self.cylinder_names, self.cylinder_speeds):
+            self.sim.set_wall_velocity(name, (0.0, 0.0, float(v)))
 
     def lift(self) -> None:
         rig, ph = self.cfg.rig, self.cfg.phases
