@@ -1,7 +1,7 @@
 """demcal.measure: the repose angle of a pile, from DEM particles or from a side photo.
 
     from demcal.measure import measure_repose_angle, read_pile, measure_repose_photo
-    m = measure_repose_angle(positions, radii, plate_z=0.0, n_sectors=36)
+    m = measure_repose_angle(positions, radii, plate_z=0.0, n_sectors=24)
     m.angle_deg, m.angle_x_deg, m.angle_y_deg, m.all_round_mean_deg, m.to_dict()
 """
 

@@ -9,6 +9,7 @@ from typing import Optional
 import typer
 
 from demcal.errors import DemcalError, prepare_output_file, strict_json, warn
+from demcal.measure.repose import DEFAULT_N_SECTORS
 
 app = typer.Typer(name="measure", help="Measure piles: repose angle from particle files.",
                   no_args_is_help=True)
@@ -30,7 +31,7 @@ def repose(
     file: Path = typer.Argument(..., help="pile file: .csv with columns x, y, z, radius (m), or .npz "
                                           "with positions (N,3) and radii (N,)"),
     json_output: bool = typer.Option(False, "--json", help="print the measurement as JSON"),
-    sectors: int = typer.Option(36, "--sectors", min=4, max=3600, help="number of azimuthal sectors for the all-round angle"),
+    sectors: int = typer.Option(DEFAULT_N_SECTORS, "--sectors", min=4, max=3600, help="number of azimuthal sectors for the all-round angle"),
     plot: Optional[Path] = typer.Option(None, "--plot", help="write a side-view PNG (envelopes, lines, angles)"),
     height_map: Optional[Path] = typer.Option(None, "--height-map", help="write a top-view height-map PNG"),
     plate_z: float = typer.Option(0.0, "--plate-z", help="height of the plate surface (m)"),

@@ -27,6 +27,10 @@ import numpy as np
 from demcal.errors import DemcalError
 from demcal.measure.fitting import check_band_rule, flank_rejection, robust_line_fit, slope_band, trim_toe
 
+# Azimuthal sectors of the all-round angle: the one default of the measurement, the rig's [measure]
+# n_sectors and `demcal measure repose --sectors` (15 deg apart; issue 13: 36 here against 24 in the
+# presets re-measured a run's final_state.npz 0.3 deg away from its result.json).
+DEFAULT_N_SECTORS = 24
 CARDINAL_DIRECTIONS = (("+x", 0.0), ("+y", 90.0), ("-x", 180.0), ("-y", 270.0))
 
 
@@ -365,7 +369,7 @@ def measure_repose_angle(
     positions,
     radii,
     plate_z: float = 0.0,
-    n_sectors: int = 36,
+    n_sectors: int = DEFAULT_N_SECTORS,
     *,
     centre=None,
     bin_width: float | None = None,

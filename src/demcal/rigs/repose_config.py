@@ -25,6 +25,7 @@ from typing import Any, Literal, Mapping
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from demcal.errors import DemcalError, read_text, warn
+from demcal.measure.repose import DEFAULT_N_SECTORS
 
 # The six parameter names of the contract (paper Table 2 / X1..X6) -> dotted config path.
 INTERACTION_PARAMETERS: dict[str, str] = {
@@ -307,7 +308,7 @@ class MeasureConfig(_Section):
     bins d/2, slab half-width 2.5 d). Leaf piles are rough on the scale of a leaf: wider slabs
     and bins give a steadier envelope."""
 
-    n_sectors: int = Field(36, ge=4)
+    n_sectors: int = Field(DEFAULT_N_SECTORS, ge=4)  # the measurement's own default
     bin_width_mm: float | None = Field(None, gt=0)
     strip_half_width_mm: float | None = Field(None, gt=0)
     min_points: int = Field(5, ge=3)
