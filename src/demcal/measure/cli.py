@@ -62,6 +62,8 @@ def repose(
     typer.echo("  fit R2: " + ", ".join(f"{k.upper()} {_fmt(v.r2, 3)} ({v.n_points} pts)" for k, v in d.items()))
     typer.echo(f"  centre ({m.centre[0] * 1e3:.2f}, {m.centre[1] * 1e3:.2f}) mm, pile height "
                f"{m.pile_height_m * 1e3:.2f} mm, {m.n_particles} particles ({m.n_strays} strays ignored)")
+    for reading, why in m.missing_readings().items():
+        typer.echo(f"  no {reading}: {why}")
     for warning in m.warnings:
         typer.echo(f"  warning: {warning}")
 

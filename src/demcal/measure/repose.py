@@ -118,6 +118,25 @@ class ReposeMeasurement:
     def sector_azimuths_deg(self) -> np.ndarray:
         return np.array([fit.azimuth_deg for fit in self.sectors])
 
+    def missing_readings(self) -> dict[str, str]:
+        """Why each reading that is NaN has no value: {reading key: reason} (empty when all are there)."""
+        def rejected(fits) -> str:
+            return "; ".join(f"{f.name.upper() if f.name[0] in '+-' else f.name}: {f.rejected}" for f in fits
+                             if f.rejected is not None) or "no flank fitted"
+
+        why: dict[str, str] = {}
+        if not math.isfinite(self.angle_deg):
+            why["angle_deg"] = rejected(self.directions[d] for d in ("+x", "+y"))
+        if not math.isfinite(self.all_round_mean_deg):
+            why["angle_all_round_deg"] = f"all {len(self.sectors)} sectors rejected (e.g. " + \
+                rejected(self.sectors[:1]) + ")"
+        if self.wedges or self.cone_axis is not None or self.settings.get("n_wedges"):
+            if not math.isfinite(self.cone_mean_deg):
+                why["angle_cone_deg"] = ("no cone fitted to the surface (too few cells above the toe height)"
+                                         if self.cone_axis is None else
+                                         f"all {len(self.wedges)} wedges rejected (e.g. {rejected(self.wedges[:1])})")
+        return why
+
     def to_dict(self) -> dict:
         """JSON-ready summary (NaN becomes None)."""
         return {

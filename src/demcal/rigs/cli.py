@@ -57,8 +57,22 @@ def repose_command(
         f"{result.simulated_time_s:.3f} s simulated in {result.wall_time_s:.1f} s wall "
         f"(dt {result.dt:.3g} s, {result.step_count} steps)"
     )
+    for line in measurement_notes(result):
+        console.print(line, markup=False, highlight=False)
     if out is not None:
         console.print(f"outputs in {out}")
+
+
+def measurement_notes(result) -> list[str]:
+    """The measurement's warnings and, for a reading with no value (NaN), the reason, pile by pile."""
+    piles = result.pile_measurements or (result.measurement,)
+    lines: list[str] = []
+    for k, m in enumerate(piles):
+        where = f"pile {k + 1}: " if len(piles) > 1 else ""
+        for reading, why in m.missing_readings().items():
+            lines.append(f"  no {reading}: {where}{why}")
+        lines.extend(f"  warning: {where}{w}" for w in m.warnings)
+    return lines
 
 
 def _quiet_warp() -> None:
