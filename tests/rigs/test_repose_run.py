@@ -19,10 +19,15 @@ from demcal.rigs.repose import load_repose_config, run_repose_test
 pytest.importorskip("demcal.dem.simulation")
 
 
+VTU_EVERY_S = 0.05
+
+
 @pytest.fixture(scope="module")
 def tiny_result(tmp_path_factory):
     out = tmp_path_factory.mktemp("tiny")
-    cfg = load_repose_config("repose-tiny", {"output.vtu": True})
+    # vtu_every_s: a ParaView time series of the whole run (issue 13), vtu = false as the preset ships
+    cfg = load_repose_config("repose-tiny", {"output.vtu_every_s": VTU_EVERY_S})
+    assert cfg.output.vtu is False
     events = []
     res = run_repose_test(cfg, seed=0, out_dir=out, progress=events.append)
     return cfg, res, out, events
@@ -70,6 +75,49 @@ def test_tiny_run_writes_pictures_state_and_json(tiny_result):
     assert data["angle_deg"] == pytest.approx(res.angle_deg)
     state = np.load(out / "final_state.npz")
     assert state["positions"].shape == (res.final_positions.shape[0], 3)
+
+
+def _pvd_entries(path):
+    import xml.etree.ElementTree as ET
+
+    root = ET.parse(path).getroot()
+    assert root.get("type") == "Collection"
+    return [(float(d.get("timestep")), d.get("file")) for d in root.iter("DataSet")]
+
+
+def test_vtu_every_s_writes_a_series_paraview_and_meshio_read(tiny_result):
+    """vtu/particles.pvd and walls.pvd list every frame with its simulated time; meshio reads each frame;
+    the frames cover the whole run, VTU_EVERY_S apart, the last is the final state; walls show the lift."""
+    import meshio
+
+    cfg, res, out, _ = tiny_result
+    vtu = out / "vtu"
+    particles, walls = _pvd_entries(vtu / "particles.pvd"), _pvd_entries(vtu / "walls.pvd")
+    times = [t for t, _ in particles]
+    assert [t for t, _ in walls] == times and len(times) >= res.simulated_time_s / VTU_EVERY_S
+    # one frame in each VTU_EVERY_S interval of simulated time (the final state may share the last one)
+    intervals = np.floor(np.array(times[:-1]) / VTU_EVERY_S + 1e-9)
+    assert np.all(np.diff(intervals) == 1) and np.all(np.diff(times) > 0)
+    assert times[-1] == pytest.approx(res.simulated_time_s, abs=1e-9)
+    assert sorted(p.name for p in vtu.glob("*.vtu")) == sorted([f for _, f in particles] + [f for _, f in walls])
+    counts, tops = [], []
+    for (t, pfile), (_, wfile) in zip(particles, walls):
+        mesh = meshio.read(vtu / pfile)
+        n = len(mesh.points)
+        assert set(mesh.point_data) >= {"radius", "velocity", "body_id", "material"}
+        assert all(len(v) == n for v in mesh.point_data.values()) and np.all(mesh.point_data["radius"] > 0)
+        counts.append(n)
+        wall = meshio.read(vtu / wfile)
+        assert wall.cells_dict["triangle"].shape[0] == len(wall.cell_data["wall"][0]) > 0
+        tops.append(float(wall.points[:, 2].max()))
+    # the factory pours during the fill: the count grows to the final pile's spheres
+    assert counts[0] < counts[-1] == len(res.final_radii)
+    final = meshio.read(vtu / particles[-1][1])
+    np.testing.assert_allclose(final.points, res.final_positions, atol=1e-9)
+    # the cylinder's top rises by the lift (the plate is the other wall and stays)
+    lift = res.phase_times["lift"] * cfg.rig.lift_speed
+    assert tops[-1] - tops[0] == pytest.approx(lift, rel=0.05)
+    assert res.files["vtu_series"].endswith("particles.pvd")
 
 
 # Levels of (tea-tea static friction, tea-tea rolling friction): low / middle / high.

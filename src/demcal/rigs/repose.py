@@ -455,12 +455,13 @@ class _Run:
 
     def _maybe_vtu(self) -> None:
         every = self.cfg.output.vtu_every_s
-        if self.out_dir is None or not self.cfg.output.vtu or every <= 0:
+        if self.out_dir is None or every <= 0 or self.sim.n_active == 0:  # no empty frames (meshio cannot read them)
             return
         if self.sim.time + 1e-12 >= self._next_vtu_time:
             self.sim.write_vtu(self.out_dir / "vtu", self.vtu_index)
             self.vtu_index += 1
-            self._next_vtu_time += every
+            # the next multiple of vtu_every_s: one frame per interval, however long the chunks run
+            self._next_vtu_time = (math.floor(self.sim.time / every + 1e-9) + 1) * every
 
     def fail(self, phase: str, field_name: str, message: str) -> None:
         """Save the partial state, then raise a DemcalError naming the limit to change."""
@@ -687,10 +688,13 @@ class _Run:
         pos, rad = self.sim.positions(), self.sim.radii()
         np.savez(out / "final_state.npz", positions=pos, radii=rad, body_ids=self.sim.body_ids())
         self.files["final_state"] = str(out / "final_state.npz")
-        if self.cfg.output.vtu:
+        if self.cfg.output.vtu or self.cfg.output.vtu_every_s > 0:
             try:
-                self.sim.write_vtu(out / "vtu", self.vtu_index)
+                written = self.sim.vtu_series.get("particles", [])
+                if not written or written[-1][0] < self.sim.time:  # the final state, unless just written
+                    self.sim.write_vtu(out / "vtu", self.vtu_index)
                 self.files["vtu"] = str(out / "vtu")
+                self.files["vtu_series"] = str(out / "vtu" / "particles.pvd")
             except Exception as exc:  # noqa: BLE001 - pictures must not lose a finished run
                 self.files["vtu_error"] = repr(exc)
         if self.cfg.output.pictures:

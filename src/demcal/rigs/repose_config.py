@@ -328,8 +328,10 @@ class MeasureConfig(_Section):
 
 class OutputConfig(_Section):
     pictures: bool = True
-    vtu: bool = True
-    # Also write a VTU frame every this many seconds of simulated time (0 -> final state only).
+    vtu: bool = True  # the final state as VTU (vtu/particles_*.vtu, walls_*.vtu and their .pvd)
+    # A time series for ParaView: a VTU frame of particles and walls every this many seconds of
+    # simulated time, listed with their times in vtu/particles.pvd and vtu/walls.pvd (the final
+    # state is the last frame); > 0 writes it even with vtu = false. 0 -> final state only.
     vtu_every_s: float = _limit(0.0, ge=0, le=600.0, why=_SIM_TIME)
 
 
