@@ -344,3 +344,28 @@ def test_energies_are_finite_with_a_rotation_kinematic_sphere():
     assert e["rotational"] == pytest.approx(0.5 * 0.4 * m * r * r * 100.0, rel=1e-5)
     assert e["kinetic"] == pytest.approx(0.5 * m * (9.81 * sim.time) ** 2, rel=1e-3)
     np.testing.assert_array_equal(sim.positions()[0], [0.0, 0.0, np.float32(0.1)])
+
+
+def test_progress_true_draws_a_rich_bar_on_a_terminal_and_nothing_elsewhere(monkeypatch, capfd):
+    """run(progress=True): a rich bar of simulated time on a terminal; silent in a log or pipe, same steps."""
+    import io
+
+    import rich.console
+
+    quiet = Simulation(_box_builder(2, 1e-3).finalize())
+    quiet.run(200 * quiet.dt, progress=True, check_every=50)   # pytest's stderr is not a terminal
+    assert quiet.step_count == 200
+    out, err = capfd.readouterr()
+    assert out == "" and err == ""
+
+    screen = io.StringIO()
+    real_console = rich.console.Console
+    monkeypatch.setattr(rich.console, "Console",
+                        lambda **kw: real_console(file=screen, force_terminal=True, width=120))
+    shown = Simulation(_box_builder(2, 1e-3).finalize())
+    shown.run(200 * shown.dt, progress=True, check_every=50)
+    assert shown.step_count == 200
+    np.testing.assert_array_equal(shown.positions(), quiet.positions())
+    drawn = screen.getvalue()
+    assert "s simulated" in drawn and "steps/s" in drawn and "ETA" in drawn
+    assert "ProgressInfo" not in drawn

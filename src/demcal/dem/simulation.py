@@ -17,6 +17,8 @@ overran the skin anyway (contacts possibly missed) is reported as an error, neve
 
 from __future__ import annotations
 
+import contextlib
+
 import math
 import time as _time
 from dataclasses import dataclass
@@ -72,6 +74,29 @@ class ProgressInfo:
     particle_steps_per_second: float
     eta_seconds: float
     n_active: int
+
+
+@contextlib.contextmanager
+def _progress_bar(start_time: float, end_time: float, console=None):
+    """A rich progress bar over simulated time for ``Simulation.run(progress=True)``; yields the
+    ProgressInfo hook, or None (no bar, no output) when the console is not a terminal."""
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    console = console or Console(stderr=True)
+    if not console.is_terminal:
+        yield None
+        return
+    columns = (TextColumn("t = {task.completed:.4g} / {task.total:.4g} s simulated"), BarColumn(),
+               TextColumn("{task.fields[rate]}"), TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn())
+    with Progress(*columns, console=console, transient=True) as bar:
+        task = bar.add_task("run", total=max(end_time - start_time, 1e-12), rate="")
+
+        def hook(p: ProgressInfo) -> None:
+            bar.update(task, completed=p.simulated_time - start_time,
+                       rate=f"{p.steps_per_second:,.0f} steps/s, {p.n_active} spheres")
+
+        yield hook
 
 
 class Simulation:
@@ -604,11 +629,20 @@ class Simulation:
                               f"{100 * worst:.0f}% of a radius; reduce dt, lower the impact speed or raise the "
                               "shear modulus", field="dt")
 
-    def run(self, duration: float, progress: Callable[[ProgressInfo], None] | None = None,
+    def run(self, duration: float, progress: Callable[[ProgressInfo], None] | bool | None = None,
             stop_when: Callable[["Simulation"], bool] | None = None, check_every: int | None = None) -> None:
-        """Run for ``duration`` seconds of simulated time (or until ``stop_when(sim)`` is true)."""
+        """Run for ``duration`` seconds of simulated time (or until ``stop_when(sim)`` is true).
+
+        ``progress=True`` shows a rich progress bar on stderr (simulated time, steps/s, ETA) when
+        stderr is a terminal, and nothing otherwise (logs, pipes, CI); a callable receives a
+        :class:`ProgressInfo` after every chunk of steps instead."""
         if duration < 0:
             raise DemcalError(f"must be >= 0, got {duration}", field="duration")
+        if progress is True:
+            with _progress_bar(self.time, self.time + duration) as hook:
+                return self.run(duration, hook, stop_when, check_every)
+        if progress is False:
+            progress = None
         # whole steps covering the duration (a duration shorter than one step still takes one)
         n_total = int(math.ceil(duration / self.dt - 1e-6)) if duration > 0 else 0
         chunk = int(check_every) if check_every else max(1, min(2000, n_total // 100 or 1))
