@@ -28,11 +28,6 @@ PENDING_PAGES = {
     "README.md": "the first-hour README (issue 13 item 2) and its planted-response demo study are written "
                  "after the study branch's new config ([strategy] table) lands",
     "docs/study.md": "study config and strategies being rewritten (branch study: the [strategy] table)",
-    "docs/report.md": "report diagnostics and captions being rewritten (branch study)",
-    "docs/engine.md": "engine page being rewritten (branch engine)",
-    "docs/benchmarks.md": "engine benchmarks being rewritten (branch engine)",
-    "docs/repose.md": "repose rig, VTU series and ParaView recipe being rewritten (branch preset)",
-    "docs/measure.md": "repose measurement and sector count being rewritten (branch preset)",
 }
 
 BLOCKS = dx.all_blocks()

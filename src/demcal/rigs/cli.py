@@ -58,7 +58,7 @@ def repose_command(
         f"(dt {result.dt:.3g} s, {result.step_count} steps)"
     )
     for line in measurement_notes(result):
-        console.print(line, markup=False, highlight=False)
+        console.print(line, markup=False, highlight=False, soft_wrap=True)
     if out is not None:
         console.print(f"outputs in {out}")
 
