@@ -241,3 +241,97 @@ def verification_ci_chart(values: list[float], target: float, margin: float, mea
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+# ------------------------------------------------------------ Design-Expert's diagnostics of the fit
+def diagnostics_charts(actual: list[float], predicted: list[float], runs: list[int], fig_dir: Path) -> dict[str, Path]:
+    """The three residual diagnostics Design-Expert shows beside the ANOVA, one PNG each:
+    residuals vs predicted, predicted vs actual (with the 1:1 line) and the normal probability
+    plot of the residuals (ordered residuals against normal quantiles, Filliben's plotting positions)."""
+    from scipy import stats
+
+    plt = _plt()
+    y, yhat = np.asarray(actual, float), np.asarray(predicted, float)
+    resid = y - yhat  # residual e_i = y_i - y_hat_i
+    out: dict[str, Path] = {}
+
+    fig, ax = plt.subplots(figsize=(4.6, 3.6), dpi=110)
+    ax.scatter(yhat, resid, color="#1f4e79", s=18)
+    for r, x, e in zip(runs, yhat, resid):
+        ax.annotate(str(r), (x, e), fontsize=6, xytext=(2, 2), textcoords="offset points")
+    ax.axhline(0.0, color="#c00000", lw=1)
+    ax.set_xlabel("predicted repose angle (deg)")
+    ax.set_ylabel("residual (deg)")
+    ax.set_title("Residuals vs predicted", fontsize=9)
+    fig.tight_layout()
+    out["residuals_vs_predicted"] = fig_dir / "diagnostic-residuals-vs-predicted.png"
+    fig.savefig(out["residuals_vs_predicted"])
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(4.6, 3.6), dpi=110)
+    ax.scatter(y, yhat, color="#1f4e79", s=18)
+    lims = [min(y.min(), yhat.min()), max(y.max(), yhat.max())]
+    ax.plot(lims, lims, color="#c00000", lw=1, label="predicted = actual")
+    ax.set_xlabel("actual repose angle (deg)")
+    ax.set_ylabel("predicted repose angle (deg)")
+    ax.set_title("Predicted vs actual", fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    out["predicted_vs_actual"] = fig_dir / "diagnostic-predicted-vs-actual.png"
+    fig.savefig(out["predicted_vs_actual"])
+    plt.close(fig)
+
+    (quantiles, ordered), (slope, intercept, r) = stats.probplot(resid, dist="norm")
+    fig, ax = plt.subplots(figsize=(4.6, 3.6), dpi=110)
+    ax.scatter(ordered, quantiles, color="#1f4e79", s=18)
+    line = np.array([quantiles.min(), quantiles.max()])
+    ax.plot(slope * line + intercept, line, color="#c00000", lw=1, label=f"normal line (r = {r:.3f})")
+    ax.set_xlabel("residual (deg)")
+    ax.set_ylabel("normal quantile")
+    ax.set_title("Normal probability plot of the residuals", fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    out["normal_plot"] = fig_dir / "diagnostic-normal-plot.png"
+    fig.savefig(out["normal_plot"])
+    plt.close(fig)
+    return out
+
+
+def contour_plot(coefficients: dict[str, float], pair: tuple[str, str], bounds: dict[str, tuple[float, float]],
+                 labels: list[str], held: dict[str, float], target: float, optimum: dict[str, float] | None,
+                 path: Path, names: dict[str, str] | None = None) -> Path:
+    """Contours of the fitted surface over one factor pair (actual units), the other factors held at
+    `held` (coded; the optimum's levels), the target angle's contour drawn bold and the optimum (coded
+    levels in `optimum`) starred, as Design-Expert's contour view."""
+    plt = _plt()
+    a, b = pair
+    grid = np.linspace(-1, 1, 81)
+    ca, cb = np.meshgrid(grid, grid)
+    coded = {lab: np.full_like(ca, held.get(lab, 0.0)) for lab in labels}
+    coded[a], coded[b] = ca, cb
+    z = evaluate_polynomial(coefficients, coded)
+
+    def actual(label: str, c):
+        low, high = bounds[label]
+        return 0.5 * (low + high) + np.asarray(c) * 0.5 * (high - low)
+
+    fig, ax = plt.subplots(figsize=(4.8, 3.9), dpi=110)
+    filled = ax.contourf(actual(a, ca), actual(b, cb), z, levels=12, cmap="viridis")
+    fig.colorbar(filled, ax=ax, label="predicted repose angle (deg)")
+    ax.contour(actual(a, ca), actual(b, cb), z, levels=12, colors="white", linewidths=0.4)
+    if z.min() <= target <= z.max():
+        ax.contour(actual(a, ca), actual(b, cb), z, levels=[target], colors="#c00000", linewidths=2.0)
+    ax.plot([], [], color="#c00000", lw=2, label=f"target {target:g} deg")
+    if optimum is not None:
+        ax.plot(actual(a, optimum[a]), actual(b, optimum[b]), "*", color="#ffd700", mec="black", ms=14,
+                label="optimum")
+    names = names or {}
+    ax.set_xlabel(f"{a} {names.get(a, '')}".strip(), fontsize=8)
+    ax.set_ylabel(f"{b} {names.get(b, '')}".strip(), fontsize=8)
+    held_text = ", ".join(f"{k} = {v:+.2g}" for k, v in held.items() if k not in pair)
+    ax.set_title(f"{a} x {b}" + (f" ({held_text} coded)" if held_text else ""), fontsize=9)
+    ax.legend(fontsize=7, loc="upper right")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path

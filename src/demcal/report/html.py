@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import datetime as _dt
 import math
+
+import numpy as np
 from pathlib import Path
 from typing import Any
 
@@ -93,6 +95,8 @@ def build_report(study_dir: str | Path) -> Path:
                                                    ascent["target_deg"], ascent["best_step"], fig_dir / "steepest-ascent.png"), study_dir)
 
     surfaces: list[dict[str, str]] = []
+    diagnostics: dict[str, str] = {}
+    contours: list[dict[str, str]] = []
     box = stages.get("box_behnken")
     optimum = stages.get("optimum")
     if box:
@@ -111,6 +115,7 @@ def build_report(study_dir: str | Path) -> Path:
                                         names={lab: f"({code_to_name.get(lab, '')})" for lab in labels})
             surfaces.append({"pair": f"{a} x {b}", "png": _rel(path, study_dir),
                              "names": f"{code_to_name.get(a, a)} x {code_to_name.get(b, b)}"})
+        diagnostics, contours = _fit_diagnostics(box, optimum, meta, study_dir, fig_dir)
 
     gp_maps = _surrogate_figures(stages, study_dir, fig_dir, figs)
 
@@ -153,6 +158,8 @@ def build_report(study_dir: str | Path) -> Path:
     stages = {name: stages.get(name) for name in names}  # a stage not reached yet is None
     context = {
         "config": config, "meta": meta, "stages": stages, "figs": figs, "surfaces": surfaces, "pictures": pictures,
+        "diagnostics": diagnostics, "contours": contours,
+        "material_sources": _material_sources(config, materials),
         "materials": materials, "calibrated": calibrated, "exports": exports, "liggghts": liggghts,
         "counts": counts, "n_runs": len(runs), "gp_maps": gp_maps,
         "calibrated_factors": meta.get("calibrated_factors") or (screening or {}).get("significant", []),
@@ -166,6 +173,68 @@ def build_report(study_dir: str | Path) -> Path:
     html = _env().get_template("report.html.j2").render(**context)
     out = study_dir / "report.html"
     out.write_text(html)
+    return out
+
+
+def _fit_diagnostics(box: dict[str, Any], optimum: dict[str, Any] | None, meta: dict[str, Any], study_dir: Path,
+                     fig_dir: Path) -> tuple[dict[str, str], list[dict[str, str]]]:
+    """Design-Expert's diagnostics of the quadratic fit: residual plots from the Box-Behnken runs and
+    the fitted coefficients, and a contour plot per factor pair through the optimum with the target."""
+    import itertools
+
+    analysis = box["analysis"]
+    labels = analysis["factors"]
+    coefficients = analysis["coefficients"]
+    done = [r for r in box["runs"] if r.get("angle_deg") is not None]
+    diagnostics: dict[str, str] = {}
+    if len(done) >= 3:
+        predicted = [float(figures.evaluate_polynomial(coefficients, {lab: np.asarray(r["coded"][lab]) for lab in labels}))
+                     for r in done]
+        paths = figures.diagnostics_charts([r["angle_deg"] for r in done], predicted, [r["point"] for r in done], fig_dir)
+        diagnostics = {k: _rel(v, study_dir) for k, v in paths.items()}
+    bounds = {lab: tuple(v) for lab, v in analysis["bounds"].items()}
+    code_to_name = {v["code"]: k for k, v in box["factors"].items()}
+    target = (optimum or {}).get("target_deg", meta.get("target", {}).get("angle_deg"))
+    at = dict((optimum or {}).get("coded") or {})
+    held = {lab: float(at.get(lab, 0.0)) for lab in labels}  # the slice through the optimum
+    contours = []
+    for a, b in itertools.combinations(labels, 2):
+        path = figures.contour_plot(coefficients, (a, b), bounds, labels, held, float(target),
+                                    held if optimum else None, fig_dir / f"contour-{a}-{b}.png",
+                                    names={lab: f"({code_to_name.get(lab, '')})" for lab in labels})
+        contours.append({"pair": f"{a} x {b}", "png": _rel(path, study_dir),
+                         "names": f"{code_to_name.get(a, a)} x {code_to_name.get(b, b)}",
+                         "held": "the other factors at the optimum" if optimum and len(labels) > 2 else
+                                 ("the other factors at their centre" if len(labels) > 2 else "")})
+    return diagnostics, contours
+
+
+# the seed paper's Table 2 (intrinsic parameters of tea leaves and PVC)
+PAPER_TABLE2 = {"tea": {"density_kg_m3": 851.4, "shear_modulus_pa": 3.3e6, "poisson_ratio": 0.4},
+                "pvc": {"density_kg_m3": 1200.0, "shear_modulus_pa": 1.8e10, "poisson_ratio": 0.45}}
+
+
+def _material_sources(config: dict[str, Any], materials: dict[str, dict[str, float]]) -> dict[str, str]:
+    """Where each material's intrinsic parameters came from, and whether they are the paper's Table 2."""
+    given = config.get("materials") or {}
+    rig = config.get("rig")
+    rig_text = f"the rig config {rig!r}" if isinstance(rig, str) else "the rig config"
+    out = {}
+    for name, values in materials.items():
+        entry = given.get(name) or {}
+        if entry.get("lab_result"):
+            source = f"lab result {entry['lab_result']} (demcal lab properties --json)"
+        elif name in given:
+            source = f"the study config's [materials.{name}]"
+        else:
+            source = f"{rig_text}, [materials.{name}]"
+        paper = PAPER_TABLE2.get(name.split("@")[0])
+        if paper and all(abs(values.get(k, float("nan")) - v) <= 1e-9 * abs(v) for k, v in paper.items()):
+            source += "; = Table 2 of the seed paper"
+        elif paper:
+            differ = [k for k, v in paper.items() if not abs(values.get(k, float("nan")) - v) <= 1e-9 * abs(v)]
+            source += f"; differs from the paper's Table 2 in {', '.join(differ)}"
+        out[name] = source
     return out
 
 
