@@ -25,7 +25,6 @@ import doc_examples as dx  # noqa: E402
 # work lands. To finish a page: delete its line here, run `.venv/bin/python -m pytest tests/docs`,
 # fix or mark (slow / skip: REASON) each block that fails.
 PENDING_PAGES = {
-    "docs/study.md": "study config and strategies being rewritten (branch study: the [strategy] table)",
 }
 
 BLOCKS = dx.all_blocks()
