@@ -77,6 +77,9 @@ def test_the_verdict_label_says_verified_or_not_with_margin_and_ci(built):
     assert label == ("verified" if result.verified else "NOT verified")
     assert css == ("ok" if result.verified else "bad")
     assert "&plusmn;" in rest and "(margin)" in rest and "95 % CI of the mean" in rest
+    # and once more at the top, over the calibrated set
+    top = re.search(r'<p class="summary (ok|bad)"><b>([^<]*)</b>', text)
+    assert top and top.groups() == (css, label) and text.index(top.group(0)) < text.index("Contact parameters")
 
 
 def test_a_failed_verification_reads_not_verified_everywhere(planted_study, tmp_path):
@@ -103,6 +106,7 @@ def test_a_failed_verification_reads_not_verified_everywhere(planted_study, tmp_
     text = build_report(copy_dir).read_text()
     css, label, _ = _verdict(text)
     assert (css, label) == ("bad", "NOT verified")
+    assert '<p class="summary bad"><b>NOT verified</b>' in text
     assert "verification &ndash; NOT verified" in text and "verification &ndash; verified" not in text
 
 
