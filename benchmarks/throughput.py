@@ -16,9 +16,11 @@ Each N runs in its own subprocess so its peak memory (ru_maxrss) is its own; the
 ``--warmup`` steps (kernel compile, first neighbour build) are not timed.
 
     python benchmarks/throughput.py --sizes 10000 50000 200000 --steps 1000 --device cpu
+    python benchmarks/throughput.py --baseline-src ../engine-base/src --repeats 3   # old vs new, one run
 
-prints one JSON document: per N the particle-steps per second, the time per
-particle-step, contacts per particle at the end (sphere-sphere overlaps counted from the
+prints one JSON document: per N the particle-steps per second (wall clock, and per CPU
+second of the process: on a shared machine the latter counts only the time the benchmark
+ran), the time per particle-step, contacts per particle at the end (sphere-sphere overlaps counted from the
 final positions with a k-d tree, wall contacts separately), peak RSS and the Python-side
 tracemalloc peak; and the growth of the time per particle-step from the smallest to the
 largest N (target < 30 %).
@@ -137,7 +139,8 @@ def count_contacts(positions: np.ndarray, radius: float, lower: np.ndarray, uppe
             "contacts_per_particle": (2.0 * pairs.shape[0] + wall) / n}
 
 
-def build_simulation(bed: Bed, device: str):
+def build_simulation(bed: Bed, device: str, **sim_kw):
+    """The engine holding the bed (``sim_kw``: further Simulation options, e.g. use_cuda_graph)."""
     from demcal.dem import Interaction, Material, ModelBuilder, Simulation
 
     b = ModelBuilder(gravity=(0.0, 0.0, -GRAVITY))
@@ -150,7 +153,7 @@ def build_simulation(bed: Bed, device: str):
     b.add_wall("box", v, f, "pvc")
     margin = 4 * bed.radius
     b.set_domain(bed.box_lower - margin, bed.box_upper + margin)
-    return Simulation(b.finalize(device=device), dt=DT, seed=0)
+    return Simulation(b.finalize(device=device), dt=DT, seed=0, **sim_kw)
 
 
 def run_one(n: int, steps: int, warmup: int, device: str) -> dict:
@@ -164,10 +167,10 @@ def run_one(n: int, steps: int, warmup: int, device: str) -> dict:
     sim.step(warmup)
     _ = sim.positions()        # synchronise
     t_warm = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     sim.step(steps)
     pos = np.asarray(sim.positions(), dtype=np.float64)   # synchronises the device
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     _, py_peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     # ru_maxrss is in KiB on Linux
@@ -178,6 +181,7 @@ def run_one(n: int, steps: int, warmup: int, device: str) -> dict:
         "steps": steps, "warmup_steps": warmup, "dt_s": sim.dt, "simulated_time_s": (steps + warmup) * sim.dt,
         "wall_time_s": wall, "build_time_s": t_build, "warmup_time_s": t_warm,
         "particle_steps_per_s": n * steps / wall, "time_per_particle_step_s": wall / (n * steps),
+        "cpu_time_s": cpu, "particle_steps_per_cpu_s": n * steps / cpu,
         **contacts, "peak_rss_bytes": int(rss_peak), "peak_python_heap_bytes": int(py_peak),
         "max_speed_end_m_s": float(sim.max_speed()),
     }
@@ -194,21 +198,61 @@ def run_one_bonded(n: int, steps: int, warmup: int, device: str) -> dict:
     t0 = time.perf_counter()
     sim, _ = bonded_throughput.build_leaf_bed(n_leaves, "one_bud_two_leaves", 1e-3, device)
     t_build = time.perf_counter() - t0
-    wall, rate = bonded_throughput.timed(sim, steps, warmup)
+    wall, rate, cpu, cpu_rate = bonded_throughput.timed_cpu(sim, steps, warmup)
     rss_peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     return {
         "engine": "demcal", "case": "bonded leaf bed", "device": device, "n_leaves": n_leaves,
         "n_spheres": int(sim.n_active), "n_bonds": int(sim.bond_count()), "broken_bonds": int(sim.broken_bond_count()),
         "steps": steps, "warmup_steps": warmup, "dt_s": sim.dt, "wall_time_s": wall, "build_time_s": t_build,
-        "particle_steps_per_s": rate, "time_per_particle_step_s": 1.0 / rate, "peak_rss_bytes": int(rss_peak),
+        "particle_steps_per_s": rate, "time_per_particle_step_s": 1.0 / rate, "cpu_time_s": cpu,
+        "particle_steps_per_cpu_s": cpu_rate, "skin_factor": getattr(sim, "skin_factor", None),
+        "neighbour_builds": sim.lists.builds,
+        "peak_rss_bytes": int(rss_peak),
     }
 
 
-def run_in_subprocess(n: int, steps: int, warmup: int, device: str, bonded: bool = False) -> dict:
+def run_in_subprocess(n: int, steps: int, warmup: int, device: str, bonded: bool = False,
+                      src: str | None = None) -> dict:
+    """One bed in a fresh process; ``src``: the demcal sources to run (another checkout's ``src``)."""
     cmd = [sys.executable, os.path.abspath(__file__), "--worker", str(n), "--steps", str(steps),
            "--warmup", str(warmup), "--device", device] + (["--worker-bonded"] if bonded else [])
-    out = subprocess.run(cmd, check=True, capture_output=True, text=True)
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [src, os.environ.get("PYTHONPATH")])))
+    out = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env if src else None)
     return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def compare_with_baseline(args) -> dict:
+    """This tree and a baseline checkout, alternately, ``--repeats`` times per size and case."""
+    rows = []
+    for n in args.sizes:
+        steps = args.steps_large if (args.steps_large and n >= 100_000) else args.steps
+        for bonded in ((False,) if args.no_bonded else (False, True)):
+            runs = {"this": [], "baseline": []}
+            for _ in range(args.repeats):
+                runs["this"].append(run_in_subprocess(n, steps, args.warmup, args.device, bonded))
+                runs["baseline"].append(run_in_subprocess(n, steps, args.warmup, args.device, bonded,
+                                                          src=args.baseline_src))
+            row = {"n_spheres": n, "case": "bonded leaf bed" if bonded else "plain bed", "steps": steps}
+            for tree, rs in runs.items():
+                for key in ("particle_steps_per_s", "particle_steps_per_cpu_s"):
+                    vals = [r[key] for r in rs]
+                    row[f"{tree}_{key}_all"] = vals
+                    row[f"{tree}_{key}_median"] = float(np.median(vals))
+            for key in ("particle_steps_per_s", "particle_steps_per_cpu_s"):
+                row[f"ratio_of_medians_{key}"] = row[f"this_{key}_median"] / row[f"baseline_{key}_median"]
+            rows.append(row)
+            print(f"# N={n} {row['case']}: this {row['this_particle_steps_per_cpu_s_median'] / 1e6:.2f}, baseline "
+                  f"{row['baseline_particle_steps_per_cpu_s_median'] / 1e6:.2f} M per CPU second (ratio "
+                  f"{row['ratio_of_medians_particle_steps_per_cpu_s']:.3f}); wall ratio "
+                  f"{row['ratio_of_medians_particle_steps_per_s']:.3f}", file=sys.stderr)
+    for n in args.sizes:   # bonded over plain, per tree, in CPU time
+        pair = [r for r in rows if r["n_spheres"] == n]
+        if len(pair) == 2:
+            for tree in ("this", "baseline"):
+                pair[1][f"{tree}_bonded_over_plain_cpu_rate"] = (pair[1][f"{tree}_particle_steps_per_cpu_s_median"]
+                                                                / pair[0][f"{tree}_particle_steps_per_cpu_s_median"])
+    return {"benchmark": "demcal settling bed, this tree vs a baseline", "baseline_src": args.baseline_src,
+            "repeats": args.repeats, "machine": machine_info(), "results": rows}
 
 
 def growth(results: list[dict]) -> dict | None:
@@ -236,6 +280,9 @@ def parse_args(argv=None):
     p.add_argument("--warmup", type=int, default=300, help="untimed steps first (compile, first neighbour build)")
     p.add_argument("--device", default="cpu", help='"cpu" or "cuda"')
     p.add_argument("--no-bonded", action="store_true", help="skip the bonded leaf bed beside each plain bed")
+    p.add_argument("--baseline-src", default=None,
+                   help="another checkout's src directory: run it and this tree alternately and compare")
+    p.add_argument("--repeats", type=int, default=3, help="with --baseline-src: runs per tree, size and case")
     p.add_argument("--worker", type=int, default=None, help=argparse.SUPPRESS)
     p.add_argument("--worker-bonded", action="store_true", help=argparse.SUPPRESS)
     return p.parse_args(argv)
@@ -249,17 +296,24 @@ def main(argv=None) -> int:
             out = run(args.worker, args.steps, args.warmup, args.device)
         print(json.dumps(out))
         return 0
+    if args.baseline_src:
+        print(json.dumps(compare_with_baseline(args), indent=2))
+        return 0
     results, bonded = [], []
     for n in args.sizes:
         steps = args.steps_large if (args.steps_large and n >= 100_000) else args.steps
         results.append(run_in_subprocess(n, steps, args.warmup, args.device))
-        print(f"# N={n}: {results[-1]['particle_steps_per_s'] / 1e6:.3f} M particle-steps/s", file=sys.stderr)
+        print(f"# N={n}: {results[-1]['particle_steps_per_s'] / 1e6:.3f} M particle-steps/s "
+              f"({results[-1]['particle_steps_per_cpu_s'] / 1e6:.3f} M per CPU second)", file=sys.stderr)
         if not args.no_bonded:
             b = run_in_subprocess(n, steps, args.warmup, args.device, bonded=True)
             b["bonded_over_plain_rate"] = b["particle_steps_per_s"] / results[-1]["particle_steps_per_s"]
+            b["bonded_over_plain_cpu_rate"] = b["particle_steps_per_cpu_s"] / results[-1]["particle_steps_per_cpu_s"]
             bonded.append(b)
             print(f"# N={n} bonded leaves: {b['particle_steps_per_s'] / 1e6:.3f} M particle-steps/s "
-                  f"({b['bonded_over_plain_rate']:.2f} of plain)", file=sys.stderr)
+                  f"({b['bonded_over_plain_rate']:.2f} of plain; per CPU second "
+                  f"{b['particle_steps_per_cpu_s'] / 1e6:.3f} M, {b['bonded_over_plain_cpu_rate']:.2f} of plain)",
+                  file=sys.stderr)
     print(json.dumps({"benchmark": "demcal settling bed", "machine": machine_info(), "results": results,
                       "bonded_leaf_beds": bonded, "time_per_particle_step_growth": growth(results)}, indent=2))
     return 0

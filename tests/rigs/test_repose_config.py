@@ -194,3 +194,75 @@ def test_measure_section_reaches_the_measurement():
     # the shipped quick preset: four 5 g piles in 80 mm cylinders, each its own plate square
     quick = load_repose_config("repose-quick")
     assert (quick.rig.n_piles, quick.particles.total_mass_g, quick.rig.cylinder_inner_diameter_mm) == (4, 5.0, 80.0)
+
+
+@pytest.mark.parametrize(
+    "overrides, field, needle",
+    [
+        ({"rig.lift_speed": math.inf}, "rig.lift_speed", "finite"),
+        ({"materials.tea.density": math.inf}, "materials.tea.density", "finite"),
+        ({"tea_tea_static_friction": math.nan}, "interactions.tea_tea_static_friction", "finite"),
+        ({"phases.fill_time_limit_s": math.inf}, "phases.fill_time_limit_s", "finite"),
+        ({"rig.lift_speed": 50.0}, "rig.lift_speed", "10 m/s"),
+        ({"materials.tea.density": 1e5}, "materials.tea.density", "osmium"),
+        ({"materials.pvc.shear_modulus": 1e13}, "materials.pvc.shear_modulus", "diamond"),
+        ({"phases.rest_time_limit_s": 1e6}, "phases.rest_time_limit_s", "simulated seconds"),
+        ({"solver.dt": 1.0}, "solver.dt", "Rayleigh step"),
+        ({"rig.cylinder_segments": 10**9}, "rig.cylinder_segments", "<= 4096"),
+        ({"tea_tea_static_friction": 11.0}, "interactions.tea_tea_static_friction", "Table 2"),
+        ({"tea_pvc_rolling_friction": 2.0}, "interactions.tea_pvc_rolling_friction", "lever arm"),
+        ({"materials.tea.name": "zz\nshell touch PWNED\n#"}, "materials.tea.name", "a letter, then"),
+        ({"particles.templates.99.mass_rate": 1.0}, "particles.templates.99.mass_rate", "only 3 entries"),
+    ],
+)
+def test_infinite_and_implausible_values_are_refused_with_the_reason(overrides, field, needle):
+    """`gt=0` alone let inf through (an inf density ran a whole study); upper bounds say why."""
+    with pytest.raises(DemcalError) as err:
+        load_repose_config(None, overrides)
+    assert err.value.field == field
+    assert needle in str(err.value)
+    assert "\n" not in str(err.value)
+
+
+def test_empty_keyless_binary_and_directory_tomls_are_errors(tmp_path):
+    """An empty file used to load the paper's full scale (~10^6 spheres) silently."""
+    for name, text in (("empty.toml", ""), ("comments.toml", "# my rig\n"), ("tables.toml", "[rig]\n[solver]\n")):
+        (tmp_path / name).write_text(text)
+        with pytest.raises(DemcalError, match="sets no keys.*repose-quick") as err:
+            load_repose_config(tmp_path / name)
+        assert err.value.field == "config"
+    (tmp_path / "binary.toml").write_bytes(bytes(range(256)) * 4)
+    with pytest.raises(DemcalError, match="binary file"):
+        load_repose_config(tmp_path / "binary.toml")
+    (tmp_path / "latin1.toml").write_bytes("name = 'caf\xe9'\n".encode("latin-1"))
+    with pytest.raises(DemcalError, match="not UTF-8"):
+        load_repose_config(tmp_path / "latin1.toml")
+    (tmp_path / "rig.toml").mkdir()
+    with pytest.raises(DemcalError, match="is a directory"):
+        load_repose_config(tmp_path / "rig.toml")
+    # one key is enough: the rest are the defaults
+    (tmp_path / "one.toml").write_text("[rig]\nlift_speed = 0.1\n")
+    assert load_repose_config(tmp_path / "one.toml").rig.lift_speed == 0.1
+
+
+def test_a_sphere_count_beyond_one_gpu_is_refused():
+    # the paper's 55 g of 0.25 mm spheres: ~1e6 (the estimate is exact for the paper's radius)
+    assert load_repose_config("repose-paper").estimated_sphere_count() == pytest.approx(9.87e5, rel=0.01)
+    with pytest.raises(DemcalError, match="1.5e\\+10 spheres") as err:
+        load_repose_config("repose-paper", {"particles.sphere_radius_mm": 0.01, "particles.contact_radius_mm": 0.012})
+    assert err.value.field == "particles.total_mass_g"
+
+
+def test_an_override_the_particle_kind_ignores_is_a_warning():
+    from demcal.errors import DemcalWarning
+
+    # repose-tiny pours plain spheres: a template file set on it would silently change nothing
+    with pytest.warns(DemcalWarning, match="particles.templates.0.file: has no effect.*'spheres'"):
+        load_repose_config("repose-tiny", {"particles.templates.0.file": "leaf.npz"})
+    with pytest.warns(DemcalWarning, match="particles.spheres.radius_mm: has no effect"):
+        load_repose_config("repose-quick", {"particles.spheres.radius_mm": 2.0})
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DemcalWarning)
+        load_repose_config("repose-tiny", {"particles.spheres.radius_mm": 1.5, "tea_tea_static_friction": 0.5})

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from demcal.errors import DemcalError
+from demcal.errors import DemcalError, check_input_file, one_line
 from demcal.particles.template import (
     PAPER_CONTACT_RADIUS_FACTOR,
     TEA_DENSITY,
@@ -29,25 +29,59 @@ from demcal.particles.template import (
 )
 
 LATTICES = ("hexagonal", "square")
+# Lattice columns (rays cast through the mesh) a fill may use: the paper's largest leaf at 0.25 mm
+# needs ~1e4; 4e6 means millions of spheres and minutes of ray casting.
+MAX_LATTICE_COLUMNS = 4e6
 
 
 def load_mesh(path: str | Path, mesh_unit: str = "mm") -> trimesh.Trimesh:
     """Read an STL/OBJ/PLY surface mesh and convert it to metres (scans are usually in mm)."""
-    path = Path(path)
-    if not path.is_file():
-        raise DemcalError(f"no such mesh file '{path}'", field="mesh_path")
-    if path.suffix.lower() not in (".stl", ".obj", ".ply", ".off", ".glb", ".gltf"):
+    path = check_input_file(path, field="mesh_path", what="mesh file (STL, OBJ, PLY)")
+    suffix = path.suffix.lower()
+    if suffix not in (".stl", ".obj", ".ply", ".off", ".glb", ".gltf"):
         raise DemcalError(f"'{path.name}' is not a mesh file; use STL, OBJ or PLY", field="mesh_path")
+    if suffix == ".stl":
+        _check_stl(path)
     try:
-        loaded = trimesh.load(path, force="mesh", process=True)
+        loaded = trimesh.load(path, force="mesh", process=False)  # processing would drop NaN vertices
     except Exception as exc:  # noqa: BLE001 - unreadable file is a user error
-        raise DemcalError(f"cannot read '{path}' as a mesh ({exc})", field="mesh_path") from exc
+        # the loader's own words only when they are about the file (not e.g. a missing optional module)
+        reason = "" if isinstance(exc, ImportError) else f": {one_line(exc)[:200]}"
+        raise DemcalError(f"cannot read '{path}' as a {suffix[1:].upper()} mesh (damaged, or not a mesh{reason}); "
+                          "export the scan again as STL, OBJ or PLY", field="mesh_path") from None
     if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
         raise DemcalError(f"'{path}' holds no triangles (empty mesh); export the scan's surface",
                           field="mesh_path")
+    if not np.all(np.isfinite(loaded.vertices)):
+        bad = int((~np.isfinite(loaded.vertices).all(axis=1)).sum())
+        raise DemcalError(f"'{path}' has {bad} vertices with non-finite coordinates (NaN or inf); export the scan "
+                          "again", field="mesh_path")
     mesh = loaded.copy()
+    mesh.process()  # merge duplicate vertices, as trimesh.load(process=True) would
     mesh.apply_scale(_unit_scale(mesh_unit, "mesh_unit"))
     return mesh
+
+
+def _check_stl(path: Path) -> None:
+    """An STL is ASCII ('solid ... facet ... endsolid') or binary (80-byte header, uint32 count,
+    50 bytes per triangle): anything else is not an STL, whatever its name."""
+    size = path.stat().st_size
+    with path.open("rb") as handle:
+        head = handle.read(84)
+        if len(head) == 84 and size == 84 + 50 * int.from_bytes(head[80:84], "little"):
+            return  # a binary STL of the size its header announces
+        handle.seek(0)
+        text = handle.read(4096)
+    try:
+        sample = text.decode("ascii")
+    except UnicodeDecodeError:
+        sample = ""
+    if sample.lstrip().lower().startswith("solid") and ("facet" in sample.lower() or size < 4096):
+        return  # ASCII STL
+    count = int.from_bytes(head[80:84], "little") if len(head) == 84 else 0
+    raise DemcalError(f"'{path}' is not an STL: not ASCII ('solid ... facet ...') and not binary (the header "
+                      f"announces {count} triangles = {84 + 50 * count} bytes, the file has {size}); "
+                      "export the scan again", field="mesh_path")
 
 
 def check_closed_mesh(mesh: trimesh.Trimesh, what: str = "mesh") -> trimesh.Trimesh:
@@ -82,6 +116,12 @@ def lattice_columns(lower: np.ndarray, upper: np.ndarray, radius: float, origin:
                     lattice: str) -> tuple[np.ndarray, np.ndarray]:
     """Column positions (k, 2) in xy covering [lower, upper] and their layer type (0 = A, 1 = B)."""
     d = 2.0 * radius
+    n_columns = (2 if lattice == "hexagonal" else 1) * float(np.prod((np.asarray(upper[:2]) - lower[:2]) / d + 4))
+    if not n_columns <= MAX_LATTICE_COLUMNS:
+        size = np.round((np.asarray(upper[:2]) - lower[:2]) * 1e3, 3).tolist()
+        raise DemcalError(f"spheres of radius {radius * 1e3:g} mm over {size} mm need {n_columns:.3g} lattice columns "
+                          f"(at most {MAX_LATTICE_COLUMNS:.0e}): the template would hold millions of spheres; use a "
+                          "larger radius (the paper: 0.25 mm) or check the mesh unit", field="sphere_radius")
     if lattice == "square":
         ix = np.arange(np.floor((lower[0] - origin[0]) / d) - 1, np.ceil((upper[0] - origin[0]) / d) + 2)
         iy = np.arange(np.floor((lower[1] - origin[1]) / d) - 1, np.ceil((upper[1] - origin[1]) / d) + 2)
@@ -173,7 +213,7 @@ def fill_mesh_centres(
 ) -> np.ndarray:
     """Sphere centres (n, 3), m, filling a closed mesh (already in metres) on a lattice."""
     if not np.isfinite(sphere_radius) or sphere_radius <= 0:
-        raise DemcalError(f"must be > 0, got {sphere_radius}; set a positive radius in m", field="sphere_radius")
+        raise DemcalError(f"must be a finite number > 0, got {sphere_radius}; set a positive radius in m", field="sphere_radius")
     if lattice not in LATTICES:
         raise DemcalError(f"unknown lattice '{lattice}'; use one of {LATTICES}", field="lattice")
     m = check_closed_mesh(mesh)
@@ -220,7 +260,7 @@ def fill_mesh(
     mesh_unit: str = "mm",
     lattice: str = "hexagonal",
     lattice_origin: np.ndarray | None = None,
-    align: bool = False,
+    align: bool = True,
     density: float = TEA_DENSITY,
     contact_radius: float | None = None,
     contact_radius_factor: float | None = None,
@@ -229,8 +269,12 @@ def fill_mesh(
     """A bonded Template filling a closed surface mesh (a scan) with equal spheres.
 
     mesh: a trimesh in metres, or a path to STL/OBJ/PLY in ``mesh_unit`` (default mm).
-    align: first rotate the mesh to its principal axes (longest along x, thinnest along z),
-        so that a leaf scanned in any pose is filled across its thickness.
+    align: first centre the mesh and rotate it to its principal axes (longest along x, thinnest
+        along z), so that a leaf scanned in any pose is filled across its thickness (default; the
+        ``demcal particles fill`` default too). ``align=False`` fills the mesh in its own frame:
+        for a mesh already lying flat in xy whose lattice must line up with ``lattice_origin``
+        (the shipped STLs against the parametric builder). ``lattice_origin`` is a point of the
+        frame the lattice is laid out in, i.e. of the aligned mesh when ``align`` is on.
     contact_radius (m) or contact_radius_factor (x physical radius; default 1.2, the paper's
         0.3 mm / 0.25 mm): spheres whose contact spheres overlap are bonded.
     recentre: shift the body frame origin to the centre of mass.
@@ -249,22 +293,65 @@ def fill_mesh(
         contact_radius_factor = PAPER_CONTACT_RADIUS_FACTOR
     bonds = find_bonds(centres, radii, contact_radius, contact_radius_factor)
     rc = contact_radius if contact_radius is not None else float(sphere_radius * contact_radius_factor)
+    if not rc > sphere_radius:
+        # lattice neighbours touch at 2r: contact spheres of radius rc overlap only if rc > r
+        field = "contact_radius" if contact_radius is not None else "contact_radius_factor"
+        raise DemcalError(f"a contact radius of {rc / sphere_radius:g} x the sphere radius bonds no two spheres "
+                          "(lattice neighbours touch at 2r, so their contact spheres overlap only for a contact "
+                          "radius > r): the template would fall apart into single spheres; use more than 1 x r "
+                          "(the paper: 1.2, 0.3 mm for 0.25 mm spheres)", field=field)
     if recentre:
         centres = centres - centres.mean(axis=0)
     return Template(name=name or "mesh", centres=centres, radii=radii, bonds=bonds, density=density,
                     contact_radius=rc, description=f"filled from a mesh, {lattice} lattice")
 
 
-def align_to_principal_axes(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
-    """Copy rotated so its principal axes of inertia are x (longest), y, z (thinnest), centred."""
-    m = mesh.copy()
-    m.apply_translation(-m.center_mass)
-    _, vecs = np.linalg.eigh(m.moment_inertia)
-    # smallest moment of inertia <-> longest axis; eigh sorts ascending -> columns x, y, z
-    R = vecs.T
+# principal moments closer than this (relative to the largest) count as equal: the body is symmetric
+# there (a ball, a cube, a round disc) and any axes in that plane are principal
+EQUAL_MOMENTS_RTOL = 1e-4
+
+
+def principal_axes(inertia: np.ndarray, rtol: float = EQUAL_MOMENTS_RTOL) -> np.ndarray:
+    """Rotation R (rows = new x, y, z in the old frame) onto the principal axes of inertia, smallest
+    moment first (x = longest extent, z = thinnest), right-handed.
+
+    The eigenvectors are made unique: where moments are equal (a symmetric body) the axes of that
+    eigenspace closest to the mesh's own axes are kept, so a ball or cube is not turned by rounding
+    noise; each axis points the way its largest component is positive.
+    """
+    values, vectors = np.linalg.eigh(inertia)  # ascending moments, eigenvectors as columns
+    scale = max(float(np.max(np.abs(values))), np.finfo(float).tiny)
+    axes = []
+    start = 0
+    while start < 3:
+        stop = start + 1
+        while stop < 3 and values[stop] - values[start] <= rtol * scale:
+            stop += 1
+        group = vectors[:, start:stop]
+        if stop - start > 1:
+            # the orthonormal basis of this eigenspace nearest to the old axes it best contains
+            # (polar factor of the projected axes)
+            projected = group @ group.T
+            keep = np.sort(np.argsort(-np.linalg.norm(projected, axis=0))[: stop - start])
+            u, _, vt = np.linalg.svd(projected[:, keep], full_matrices=False)
+            group = u @ vt
+        axes.extend(group.T)
+        start = stop
+    R = np.array(axes)
+    for row in R:
+        if row[np.argmax(np.abs(row))] < 0:
+            row *= -1
     if np.linalg.det(R) < 0:
         R[2] *= -1
+    return R
+
+
+def align_to_principal_axes(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
+    """Copy centred on its centre of mass and rotated so its principal axes of inertia are x (longest),
+    y, z (thinnest): a scan lying in any pose comes out flat in xy, as the column fill expects."""
+    m = mesh.copy()
+    m.apply_translation(-m.center_mass)
     T = np.eye(4)
-    T[:3, :3] = R
+    T[:3, :3] = principal_axes(m.moment_inertia)
     m.apply_transform(T)
     return m

@@ -31,7 +31,7 @@ def calibrate(
     dask: Optional[str] = typer.Option(None, "--dask", help="Address of an existing Dask scheduler, e.g. tcp://HOST:8786."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bars; one line per stage decision."),
 ) -> None:
-    """Run (or resume) a calibration study: screening, steepest ascent, Box-Behnken, optimum, verification."""
+    """Run (or resume) a calibration study (the config's strategy, then verification) and write its report."""
     from demcal.study.config import load_study_config
     from demcal.study.study import run_study
 
@@ -41,6 +41,9 @@ def calibrate(
 
     simulation_context(cfg)  # the rig is validated too before anything is printed or started
     study_dir = study_dir if study_dir is not None else Path.cwd() / f"study-{cfg.study.name}"
+    from demcal.study.preflight import prepare_study
+
+    held = prepare_study(study_dir, dask=dask)  # --dask, --dir writable, the lock, the store: before any output
     console = Console(stderr=True)
     start = time.perf_counter()
     log = (lambda message: print(message, flush=True)) if quiet else (lambda message: console.print(message, highlight=False))
@@ -51,35 +54,49 @@ def calibrate(
         console.print(f"interrupted; finished runs are kept in {study_dir / 'study.sqlite'}: "
                       "run the same command again to resume", highlight=False)
         raise typer.Exit(130) from None
+    finally:
+        held.release()
+    from demcal.report import build_report  # the study never imports the report: the CLI builds it
+
+    report_path = build_report(study_dir)
     elapsed = time.perf_counter() - start
     values = ", ".join(f"{k} = {v:.4g}" for k, v in result.calibrated.items())
-    test = result.verification["test"]
-    log(f"calibrated: {values}")
-    log(f"verification: mean {test.get('mean', float('nan')):.3f} deg, p = {test.get('p', float('nan')):.3g}; "
-        f"report {study_dir / 'report.html'}; wall time {elapsed:.1f} s")
+    log(f"calibrated ({result.strategy}): {values}")
+    log(f"verification: {verification_line(result.verification)}; {'VERIFIED' if result.verified else 'NOT verified'}")
+    log(f"report {report_path}; wall time {elapsed:.1f} s")
+
+
+def verification_line(summary: dict) -> str:
+    """Both tests in one line: n, mean, 95 % CI, TOST p against the margin, the t-test's p."""
+    tost, ttest = summary.get("equivalence") or {}, summary.get("test") or {}
+    nan = float("nan")
+    ci = tost.get("ci95") or [nan, nan]
+    return (f"{summary.get('n', len(summary.get('values_deg', [])))} runs, mean {tost.get('mean', nan):.3f} deg, "
+            f"95 % CI {ci[0]:.3f}..{ci[1]:.3f}; equivalence +-{summary.get('margin_deg', nan):g} deg: "
+            f"{tost.get('decision', '--')} (p = {tost.get('p', nan):.3g}); t-test p = {ttest.get('p', nan):.3g}; "
+            f"decided by the {summary.get('decided_by', 't-test')}")
 
 
 @study_app.command("status")
 def status(study_dir: Path = typer.Argument(..., help="Study directory.")) -> None:
     """Where a study stands: runs per stage and status, stage decisions, in-flight runs."""
-    from demcal.study.store import STORE_NAME, StudyStore
+    from demcal.study.lock import describe_lock
+    from demcal.study.store import StudyStore
 
-    if not (study_dir / STORE_NAME).is_file():
-        raise DemcalError(f"{study_dir} holds no study ({STORE_NAME} missing); give the --dir of a `demcal calibrate` run",
-                          field="DIR")
     console = Console()
-    with StudyStore(study_dir) as store:
+    with StudyStore(study_dir, read_only=True) as store:  # never writes; damage is one line
         counts = store.counts()
         stages = {s["name"]: s for s in store.stages()}
         runs = store.runs()
         config = store.meta("config", {})
         state = store.meta("status", "unknown")
+        order = store.meta("stages") or []
     table = Table(title=f"study {config.get('study', {}).get('name', study_dir.name)} ({state})")
     for column in ("stage", "finished", "failed", "running", "queued", "wall time (s)", "decision"):
         table.add_column(column, justify="left" if column in ("stage", "decision") else "right")
     from demcal.study.stages import STAGES
 
-    for stage in STAGES:
+    for stage in order or STAGES:  # the strategy's stages (older studies: the paper's)
         c = counts.get(stage, {})
         wall = sum(r.wall_time_s or 0.0 for r in runs if r.stage == stage and r.status == "finished")
         table.add_row(stage, str(c.get("finished", 0)), str(c.get("failed", 0)), str(c.get("running", 0)),
@@ -93,15 +110,28 @@ def status(study_dir: Path = typer.Argument(..., help="Study directory.")) -> No
     if finished:
         last = _dt.datetime.fromtimestamp(max(finished)).strftime("%Y-%m-%d %H:%M:%S")
         console.print(f"{len(runs)} runs in the store; last finished {last}", highlight=False)
+    console.print(describe_lock(study_dir), highlight=False)
 
 
 @study_app.command("report")
 def report(study_dir: Path = typer.Argument(..., help="Study directory.")) -> None:
     """(Re)build report.html and the exports of a study from its store."""
     from demcal.report import build_report
+    from demcal.study.store import StudyStore
 
+    StudyStore(study_dir, read_only=True).close()  # a damaged store is one line, before anything is written
     path = build_report(study_dir)
     typer.echo(str(path))
+
+
+@study_app.command("rebuild")
+def rebuild(study_dir: Path = typer.Argument(..., help="Study directory."),
+            force: bool = typer.Option(False, "--force", help="Rebuild even an intact store (it is kept).")) -> None:
+    """Recover a damaged study store from the run folders' manifests (the damaged file is kept)."""
+    from demcal.study.rebuild import rebuild_store
+
+    for line in rebuild_store(study_dir, force=force).lines():
+        typer.echo(line)
 
 
 def _stage_summary(stage: str, payload: dict | None) -> str:
@@ -117,7 +147,21 @@ def _stage_summary(stage: str, payload: dict | None) -> str:
         return f"R2 {fit.get('r2', float('nan')):.4f}, adj R2 {fit.get('adj_r2', float('nan')):.4f}"
     if stage == "optimum":
         return ", ".join(f"{k} = {v:.4g}" for k, v in payload.get("actual", {}).items())
+    if stage == "surrogate":
+        result = payload.get("result") or {}
+        iterations = payload.get("iterations") or [{}]
+        if result:
+            return (f"{result.get('stop')}: predicted {result.get('predicted_deg', float('nan')):.3f} +- "
+                    f"{result.get('posterior_sd_deg', float('nan')):.3f} deg, seed sd "
+                    f"{result.get('seed_sd_deg', float('nan')):.3g}, P = {result.get('probability', float('nan')):.3f}")
+        last = iterations[-1]
+        return f"batch {last.get('batch')}: P = {last.get('probability', float('nan')):.3f} after {last.get('runs_used')} runs"
+    if stage == "initial":
+        return f"{len(payload.get('runs', []))} space-filling runs"
     if stage == "verification":
+        if "equivalence" in payload:
+            return verification_line(payload) + ("; verified" if payload.get("verified") else "; not verified")
         test = payload.get("test", {})
         return f"mean {test.get('mean', float('nan')):.3f} deg, p = {test.get('p', float('nan')):.3g}"
     return ""
+

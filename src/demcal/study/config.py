@@ -10,13 +10,15 @@ import hashlib
 import importlib
 import json
 import math
+import re
 import tomllib
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, field_validator, model_validator
 
-from demcal.errors import DemcalError
+from demcal.errors import DemcalError, read_text
+from demcal.rigs.repose_config import MATERIAL_NAME_PATTERN
 
 # Contact parameters per material pair, as EDEM lists them (the paper's Table 2).
 CONTACT_PROPERTIES = ("restitution", "static_friction", "rolling_friction")
@@ -37,7 +39,12 @@ RIG_PRESETS = ("repose-paper", "repose-quick", "repose-tiny")
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # finite: `density_kg_m3 = inf` passes gt=0 otherwise (and ran a whole study before the exports failed)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+# Material names reach the engine, pictures and exports (LIGGGHTS scripts, TOML keys): the exports' rule.
+_MATERIAL_RULE = "a letter, then letters, digits, '_' or '-' (the name reaches the exports: LIGGGHTS scripts, TOML)"
 
 
 class StudySection(_Strict):
@@ -45,15 +52,15 @@ class StudySection(_Strict):
     description: str = ""
     seed: int = Field(default=0, ge=0)
     replicates_per_point: int = Field(default=1, ge=1, le=100)
-    particle_material: str = "tea"
-    wall_material: str = "pvc"
+    particle_material: str = Field(default="tea", pattern=MATERIAL_NAME_PATTERN, max_length=64)
+    wall_material: str = Field(default="pvc", pattern=MATERIAL_NAME_PATTERN, max_length=64)
 
 
 class MaterialConfig(_Strict):
     """Intrinsic parameters of one material (SI, unit in the key) or a `demcal lab` result."""
 
-    density_kg_m3: float | None = Field(default=None, gt=0)
-    shear_modulus_pa: float | None = Field(default=None, gt=0)
+    density_kg_m3: float | None = Field(default=None, gt=0, le=22590.0)  # osmium, the densest element: 22 590
+    shear_modulus_pa: float | None = Field(default=None, gt=0, le=1e12)  # diamond: ~0.5e12 Pa
     poisson_ratio: float | None = Field(default=None, gt=-1.0, lt=0.5)
     lab_result: str | None = None
 
@@ -158,8 +165,27 @@ class OptimumConfig(_Strict):
 
 
 class VerificationConfig(_Strict):
-    runs: int = Field(default=5, ge=2)
-    alpha: float = Field(default=0.05, gt=0, lt=1)
+    """Runs at the calibrated set with seeds the study never used, and the test that decides.
+
+    `test`: "equivalence" (TOST: is the mean within target +- margin_deg, with confidence?) or
+    "t-test" (the paper's: is a difference detectable?); default: the strategy's (paper: t-test,
+    surrogate: equivalence). Both are computed and reported. Equivalence is sequential: it starts
+    with `runs` and adds runs up to `max_runs` while the CI is too wide to decide.
+    """
+
+    runs: int = Field(default=5, ge=2, le=1000)
+    max_runs: int | None = Field(default=None, ge=2, le=1000)  # default: runs (t-test), 30 (equivalence)
+    alpha: float = Field(default=0.05, gt=0, lt=0.5)
+    test: Literal["equivalence", "t-test"] | None = None
+    margin_deg: float | None = Field(default=None, gt=0, le=20)  # default: from target.replicates_deg, else 1.0
+
+    @model_validator(mode="after")
+    def _max_at_least_runs(self) -> "VerificationConfig":
+        if self.max_runs is not None and self.max_runs < self.runs:
+            raise ValueError(f"max_runs = {self.max_runs} is below runs = {self.runs}; raise max_runs or lower runs")
+        if self.margin_deg is not None and not math.isfinite(self.margin_deg):
+            raise ValueError("margin_deg must be a finite number of degrees")
+        return self
 
 
 class ExecutionConfig(_Strict):
@@ -183,9 +209,71 @@ class StudyConfig(_Strict):
     execution: ExecutionConfig = Field(default_factory=ExecutionConfig)
     runner: str = DEFAULT_RUNNER
     runner_options: dict[str, Any] = Field(default_factory=dict)
+    # [strategy] name = "paper" | "surrogate" | any module of demcal.study.strategies, plus that
+    # strategy's own options (validated by its pydantic model; errors name strategy.KEY)
+    strategy: dict[str, Any] = Field(default_factory=lambda: {"name": "paper"})
 
     # set by load_study_config: where relative paths are resolved from (not part of the TOML)
     base_dir: str = Field(default=".", exclude=True)
+    _strategy_options: Any = PrivateAttr(default=None)
+
+    @property
+    def strategy_name(self) -> str:
+        return str(self.strategy.get("name", "paper"))
+
+    @property
+    def strategy_options(self) -> Any:
+        """The validated options model of the chosen strategy (set by parse_study_config)."""
+        if self._strategy_options is None:
+            from demcal.study.strategies import parse_strategy_options
+
+            self._strategy_options = parse_strategy_options(self)
+        return self._strategy_options
+
+    @property
+    def verification_test(self) -> str:
+        """The test that decides `verified`: the config's, else the strategy's default."""
+        if self.verification.test is not None:
+            return self.verification.test
+        from demcal.study.strategies import strategy_class
+
+        return strategy_class(self.strategy_name).default_test
+
+    @property
+    def verification_max_runs(self) -> int:
+        v = self.verification
+        if v.max_runs is not None:
+            return v.max_runs
+        return v.runs if self.verification_test == "t-test" else max(v.runs, 30)
+
+    @property
+    def margin_deg(self) -> float:
+        """Equivalence margin: the config's; else the physical replicates' sd (a simulated mean
+        within one physical repeatability of the target), at least 0.5 deg; else 1.0 deg."""
+        if self.verification.margin_deg is not None:
+            return float(self.verification.margin_deg)
+        replicates = self.target.replicates_deg
+        if len(replicates) >= 2:
+            mean = sum(replicates) / len(replicates)
+            sd = math.sqrt(sum((x - mean) ** 2 for x in replicates) / (len(replicates) - 1))
+            return max(0.5, float(f"{sd:.3g}"))
+        return 1.0
+
+    def margin_source(self) -> str:
+        if self.verification.margin_deg is not None:
+            return "set in the config (verification.margin_deg)"
+        if len(self.target.replicates_deg) >= 2:
+            return (f"the sd of the {len(self.target.replicates_deg)} physical replicates (target.replicates_deg), "
+                    "at least 0.5 deg: a simulated mean within one physical repeatability of the target")
+        return "the default 1.0 deg (no verification.margin_deg and no target.replicates_deg to derive it from)"
+
+    @field_validator("materials")
+    @classmethod
+    def _material_names(cls, value: dict[str, MaterialConfig]) -> dict[str, MaterialConfig]:
+        for name in value:
+            if not re.fullmatch(MATERIAL_NAME_PATTERN, name) or len(name) > 64:
+                raise ValueError(f"{name!r} is not a valid material name; use {_MATERIAL_RULE}")
+        return value
 
     @property
     def factor_names(self) -> list[str]:
@@ -250,6 +338,13 @@ _FIXES = {
     "less_than": "lower it",
     "less_than_equal": "lower it",
     "literal_error": "use one of the allowed values",
+    "finite_number": "give a finite number (not inf or nan)",
+    "string_pattern_mismatch": f"use {_MATERIAL_RULE}",
+}
+# Why a bound is where it is (said with the error).
+_WHY = {
+    "density_kg_m3": "kg/m^3: osmium, the densest element, has 22 590 (fresh tea leaves ~850); check the unit",
+    "shear_modulus_pa": "Pa: diamond, the stiffest solid, has ~0.5e12; check the unit",
 }
 
 
@@ -269,6 +364,8 @@ def _from_validation_error(error: ValidationError, data: Any) -> DemcalError:
         if len(first["loc"]) > 1 and key in StudyConfig.model_fields:
             fix = (f"'{key}' is a top-level key: in TOML, move it above the first [table] header "
                    "(keys after a header belong to that table)")
+    if first["type"] in ("less_than_equal", "greater_than") and str(first["loc"][-1]) in _WHY:
+        fix = _WHY[str(first["loc"][-1])]
     text = f"{message}; {fix}" if fix else message
     if len(errors) > 1:
         text += f" (and {len(errors) - 1} more problem(s) after this one)"
@@ -352,6 +449,11 @@ def _check_semantics(cfg: StudyConfig) -> None:
     if sc.max_significant is not None and sc.max_significant < sc.min_significant:
         raise DemcalError(f"max_significant = {sc.max_significant} is below min_significant = {sc.min_significant}; "
                           "raise it or lower min_significant", field="screening.max_significant")
+    if cfg.verification.test == "equivalence" and cfg.verification.alpha >= 0.5:
+        raise DemcalError("an equivalence test takes alpha < 0.5; lower it", field="verification.alpha")
+    from demcal.study.strategies import check_strategy
+
+    check_strategy(cfg)
     for name, material in cfg.materials.items():
         field = f"materials.{name}"
         if material.lab_result is not None:
@@ -413,10 +515,11 @@ def parse_study_config(data: dict[str, Any], base_dir: str | Path = ".") -> Stud
 def load_study_config(path: str | Path) -> StudyConfig:
     """Read and validate a study TOML file; relative paths inside resolve from its folder."""
     path = Path(path)
-    if not path.is_file():
+    if not path.exists() and not path.is_symlink():
         raise DemcalError(f"study config {path} does not exist; give a TOML file (e.g. examples/tea-quick.toml)", field="CONFIG")
+    text = read_text(path, field="CONFIG", what="study config TOML")  # directory, binary, not UTF-8: named
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise DemcalError(f"{path} is not valid TOML ({exc}); fix the syntax", field="CONFIG") from None
     return parse_study_config(data, base_dir=path.resolve().parent)
