@@ -103,3 +103,37 @@ def test_wall_moves_while_the_model_is_empty_and_spheres_then_see_it_there():
     assert sim.forces()[0, 2] == 0.0
     sim.step(200)
     assert sim.positions()[0, 2] > 0.001 + R - 1e-4     # resting on the plate at 1 mm, not fallen to 0
+
+
+def test_changing_one_walls_velocity_leaves_every_other_wall_where_it_is():
+    """x = x0 + v t for each wall on its own: setting the lid's velocity must not move the plate.
+
+    The engine once put every other moving wall back at the start of its motion for the next
+    step: a sphere riding a descending plate then found the plate 0.8 R above where it was."""
+    b = plate_builder(BALL, Interaction(0.3, 0.5, 0.0), size=0.05)
+    b.add_wall("lid", plate_mesh("lid", (0.03, 0.03), (0.04, 0.04), 0.06, BALL.name), material=BALL.name)
+    b.add_spheres([[0.0, 0.0, R]], R, BALL.name)
+    b.set_domain((-0.05, -0.05, -0.05), (0.05, 0.05, 0.1))
+    sim = Simulation(b.finalize(), dt=1e-5)
+    sim.step(2000)                                   # at rest on the plate
+    v_plate, v_lid = -0.05, 0.2
+    t_plate = sim.time
+    sim.set_wall_velocity("plate", (0.0, 0.0, v_plate))
+    sim.run(0.08)                                    # the plate has gone down 4 mm; the sphere rides it
+    assert sim.velocities()[0, 2] == pytest.approx(v_plate, abs=0.01)
+    t_lid = sim.time
+    sim.set_wall_velocity("lid", (0.0, 0.0, v_lid))
+    # what the next step's contacts see: each wall at x0 + v t (the plate 4 mm down, not back at 0)
+    offsets = sim.wall_offset.numpy()
+    plate, lid = sim.model.wall_index("plate"), sim.model.wall_index("lid")
+    assert offsets[plate, 2] == pytest.approx(v_plate * (sim.time - t_plate), rel=1e-4)
+    assert offsets[lid, 2] == 0.0
+    sim.step(50)
+    # the sphere felt no plate jumping through it: it still rides down at the plate's speed
+    assert sim.velocities()[0, 2] == pytest.approx(v_plate, abs=0.01)
+    sim.run(0.02)
+    assert sim.velocities()[0, 2] == pytest.approx(v_plate, abs=0.01)
+    for name, v, t0 in (("plate", v_plate, t_plate), ("lid", v_lid, t_lid)):
+        assert sim.wall_offset_of(name)[2] == pytest.approx(v * (sim.time - t0), rel=1e-4)
+        assert sim.wall_offset.numpy()[sim.model.wall_index(name), 2] == pytest.approx(v * (sim.time - t0), rel=1e-4)
+    assert sim.positions()[0, 2] - sim.wall_offset_of("plate")[2] == pytest.approx(R, rel=0.01)

@@ -104,9 +104,9 @@ def test_each_pile_has_its_own_settle_lift_and_rest(two_piles):
 
 
 def test_starting_one_cylinder_leaves_the_others_where_they_are():
-    """Simulation.set_wall_velocity puts every other wall at the base of its current motion for the
-    next step; the rig sets every cylinder again, so a cylinder half-way up stays there while
-    another starts (else it dropped back onto its pile: overlaps of 54-87 % of a radius)."""
+    """A cylinder half-way up stays there, still rising, while another starts (the engine once put
+    every other moving wall back at the start of its motion for a step: the cylinder dropped
+    back onto its pile, overlaps of 54-87 % of a radius)."""
     from demcal.rigs.repose import _Run
 
     cfg = load_repose_config("repose-tiny", {"rig.n_piles": 3})

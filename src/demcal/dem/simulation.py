@@ -677,7 +677,10 @@ class Simulation:
 
     # ------------------------------------------------------------------ walls
     def set_wall_velocity(self, name: str, velocity) -> None:
-        """Rigid prescribed translation of a wall at ``velocity`` (m/s) from now on."""
+        """Rigid prescribed translation of a wall at ``velocity`` (m/s) from now on.
+
+        Only this wall's motion restarts (offset = where it is now + v (k dt)); every other wall
+        stays where it is and keeps moving as before."""
         w = self.model.wall_index(name)
         vel = np.asarray(velocity, dtype=np.float64).reshape(3)
         self._wall_base[w] = self._wall_offsets_host()[w]
@@ -686,7 +689,8 @@ class Simulation:
         for arr, val in ((self.wall_base, self._wall_base), (self.wall_velocity, self._wall_vel)):
             arr.assign(val.astype(np.float32))
         self.wall_steps.assign(self._wall_steps.astype(np.int32))
-        self.wall_offset.assign(self._wall_base.astype(np.float32))
+        # the offsets the next step's contacts see: every wall where it is now (not at its base)
+        self.wall_offset.assign(self._wall_offsets_host().astype(np.float32))
         v = float(np.linalg.norm(vel))
         self.speed_limit = max(self.speed_limit, 10.0 * v + 10.0)
         self._threshold_key = None

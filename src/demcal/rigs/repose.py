@@ -357,7 +357,6 @@ class _Run:
         self.cylinder, self.plate = rig_walls(cfg)
         n = len(self.offsets)
         self.cylinder_names = ["cylinder"] if n == 1 else [f"cylinder{k}" for k in range(n)]
-        self.cylinder_speeds = np.zeros(n)
         for name, offset in zip(self.cylinder_names, self.offsets):
             cyl = _translated(self.cylinder, offset, name)
             b.add_wall(name, cyl.vertices, cyl.faces, material=self.pvc)
@@ -634,18 +633,10 @@ class _Run:
         self.pile_phase_times = [{phase: float(durations[phase][k]) for phase in durations} for k in range(n)]
 
     def set_cylinder_speed(self, speed: float, pile: int | None = None) -> None:
-        """Lift speed of one pile's cylinder (or of all): every cylinder's velocity is set again.
-
-        ``Simulation.set_wall_velocity`` re-bases only the wall it is given and, for one step, puts
-        every other wall at its own base -- where its current motion started: a cylinder half-way
-        up would drop back onto its pile for one step. Setting each cylinder (at its own speed)
-        re-bases them all, so none moves but the one meant to."""
-        if pile is None:
-            self.cylinder_speeds[:] = speed
-        else:
-            self.cylinder_speeds[pile] = speed
-        for name, v in zip(self.cylinder_names, self.cylinder_speeds):
-            self.sim.set_wall_velocity(name, (0.0, 0.0, float(v)))
+        """Lift speed of one pile's cylinder (or of all); the others go on as they are."""
+        names = self.cylinder_names if pile is None else [self.cylinder_names[pile]]
+        for name in names:
+            self.sim.set_wall_velocity(name, (0.0, 0.0, speed))
 
     def lift(self) -> None:
         rig, ph = self.cfg.rig, self.cfg.phases
