@@ -135,3 +135,22 @@ def test_cli_json_same_seed_gives_the_same_pile(tiny_result, tmp_path):
     assert data["n_particles"] == res.n_particles
     state = np.load(tmp_path / "final_state.npz")
     assert np.array_equal(state["positions"], res.final_positions)
+
+
+def test_the_cli_prints_every_response_a_study_can_fit_under_its_key(tiny_result):
+    """`demcal repose` names each reading by the key of runner_options.response, with its value."""
+    from demcal.rigs.cli import response_lines
+    from demcal.study.runners import REPOSE_RESPONSES
+
+    _, res, _, _ = tiny_result
+    d = res.to_dict()
+    lines = response_lines(d)
+    for key in set(REPOSE_RESPONSES) - {"angle_x_deg", "angle_y_deg"}:   # +X and +Y print beside angle_deg
+        line = next(l for l in lines if l.split()[0] == key)
+        assert (f"{d[key]:.2f}°" in line) if d[key] is not None else ("n/a" in line)
+    assert f"+X {d['angle_x_deg']:.2f}°" in next(l for l in lines if l.split()[0] == "angle_deg")
+    # several piles: the header says so and each reading carries the sd between the piles
+    multi = dict(d, n_piles=4, pile_sd_deg={"angle_cone_deg": 1.234})
+    lines = response_lines(multi)
+    assert "means over 4 piles" in lines[0]
+    assert "+- 1.23°" in next(l for l in lines if l.split()[0] == "angle_cone_deg")

@@ -113,7 +113,7 @@ def test_the_repose_runner_returns_the_configured_response(monkeypatch):
 
         def to_dict(self):
             return {"angle_deg": 31.0, "angle_x_deg": 30.0, "angle_y_deg": 32.0,
-                    "angle_all_round_deg": self.all_round}
+                    "angle_all_round_deg": self.all_round, "angle_cone_deg": 29.25, "angle_level_deg": 30.5}
 
     rig = repose.load_repose_config("repose-tiny")
     monkeypatch.setattr(repose, "load_repose_config", lambda *a, **k: rig)
@@ -121,6 +121,9 @@ def test_the_repose_runner_returns_the_configured_response(monkeypatch):
     out = repose_runner({}, 0, None, rig="repose-tiny", response="angle_all_round_deg")
     assert out["angle_deg"] == 28.5 and out["angle_xy_deg"] == 31.0 and out["response"] == "angle_all_round_deg"
     assert repose_runner({}, 0, None, rig="repose-tiny")["angle_deg"] == 31.0
+    # the whole-surface readings (the quick preset's quietest: docs/repose.md)
+    assert repose_runner({}, 0, None, rig="repose-tiny", response="angle_cone_deg")["angle_deg"] == 29.25
+    assert repose_runner({}, 0, None, rig="repose-tiny", response="angle_level_deg")["angle_deg"] == 30.5
     monkeypatch.setattr(repose, "run_repose_test", lambda *a, **k: FakeResult(None))
     assert math.isnan(repose_runner({}, 0, None, rig="repose-tiny", response="angle_all_round_deg")["angle_deg"])
     with pytest.raises(DemcalError, match="^runner_options.response: unknown response"):

@@ -42,16 +42,8 @@ def repose_command(
         typer.echo(strict_json(result.to_dict()))  # a NaN angle is null, not invalid JSON
         return
     console = Console()
-    d = result.to_dict()
-
-    def f(key: str) -> str:
-        return "n/a" if d.get(key) is None else f"{d[key]:.2f}°"
-
-    piles = f" (means over {d['n_piles']} piles)" if d["n_piles"] > 1 else ""
-    console.print(
-        f"[bold]repose angle {f('angle_deg')}[/bold] (+X {f('angle_x_deg')}, +Y {f('angle_y_deg')}); "
-        f"all round {f('angle_all_round_deg')}; whole surface {f('angle_cone_deg')}{piles}"
-    )
+    for line in response_lines(result.to_dict()):
+        console.print(line, highlight=False)
     console.print(
         f"{result.n_particles} spheres in the pile, {result.n_bodies} bodies, "
         f"{result.simulated_time_s:.3f} s simulated in {result.wall_time_s:.1f} s wall "
@@ -59,6 +51,35 @@ def repose_command(
     )
     if out is not None:
         console.print(f"outputs in {out}")
+
+
+# Every reading a study may fit (runner_options.response), quietest first on the quick preset
+# (docs/repose.md: run sd ~2 deg wedges, ~3 all round, 5-7 the paper's +X/+Y).
+RESPONSE_LABELS = (
+    ("angle_cone_deg", "whole surface: wedges about the fitted cone axis"),
+    ("angle_all_round_deg", "sector envelopes all round"),
+    ("angle_deg", "the paper's +X/+Y mean"),
+    ("angle_level_deg", "equal-area cone of the height map"),
+)
+
+
+def response_lines(d: dict) -> list[str]:
+    """The result's readings, one a line, under the key a study's runner_options.response names."""
+    n = d.get("n_piles", 1)
+    pile_sd = d.get("pile_sd_deg") or {}
+    head = f"repose angles (means over {n} piles, +- sd between them)" if n > 1 else "repose angles"
+    lines = [f"[bold]{head}[/bold]"]
+    for key, label in RESPONSE_LABELS:
+        value = d.get(key)
+        text = "n/a (no flank measured)" if value is None else f"{value:6.2f}°"
+        sd = pile_sd.get(key)
+        if value is not None and sd is not None:
+            text += f" +- {sd:.2f}°"
+        if key == "angle_deg" and value is not None:
+            xs = [d.get(k) for k in ("angle_x_deg", "angle_y_deg")]
+            text += " (+X {}, +Y {})".format(*("n/a" if x is None else f"{x:.2f}°" for x in xs))
+        lines.append(f"  {key:<20} {text}  {label}")
+    return lines
 
 
 def _quiet_warp() -> None:

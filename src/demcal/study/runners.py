@@ -251,9 +251,11 @@ def planted_response(params: dict[str, float], seed: int, out_dir: str | Path | 
 # --- the default: the virtual cylinder-lifting test ------------------------------------------
 
 
-# what a study may calibrate against: the paper's mean of the +X and +Y angles, one of them, or
-# the mean over all azimuthal sectors (far less seed noise on small piles of large leaves)
-REPOSE_RESPONSES = ("angle_deg", "angle_x_deg", "angle_y_deg", "angle_all_round_deg")
+# what a study may calibrate against: the paper's mean of the +X and +Y angles, one of them, the
+# mean over all azimuthal sectors, or the whole-surface readings (wedges about a fitted cone axis,
+# the quietest on small piles of large leaves: docs/repose.md; the equal-area cone)
+REPOSE_RESPONSES = ("angle_deg", "angle_x_deg", "angle_y_deg", "angle_all_round_deg", "angle_cone_deg",
+                    "angle_level_deg")
 
 
 def check_repose_response(response: str) -> str:
@@ -271,7 +273,7 @@ def repose_runner(params: dict[str, float], seed: int, out_dir: str | Path | Non
     the rig's file or inline table before any run; see study.effective_rig) or a path/preset name.
     Pile pictures (PNG) written by the rig into `out_dir` are listed under "pictures".
     `response` names the measured angle the study fits (returned as "angle_deg"; the rig's own
-    mean of +X and +Y stays under "angle_xy_deg"): the paper's "angle_deg" or "angle_all_round_deg".
+    mean of +X and +Y stays under "angle_xy_deg"): one of REPOSE_RESPONSES.
     """
     check_repose_response(response)
     from demcal.rigs import repose
