@@ -8,7 +8,9 @@ Each run prints one JSON line on stderr as it finishes (and appends it to ``--js
 killed session keeps what it measured; the summary (stdout, JSON) gives, for every response
 (the paper's +X/+Y mean ``angle_deg``, the all-round sector mean ``angle_all_round_deg``, the
 whole-surface wedge mean ``angle_cone_deg`` and the equal-area cone ``angle_level_deg``), the mean, sample sd over seeds, min, max and
-range, the number of unmeasured runs, and the median / mean wall time of a run. ``--save DIR``
+range, the number of unmeasured runs, the median / mean wall time and the median CPU time of a
+run; with several piles a run (``rig.n_piles``) also the pooled sd of the piles within a run and
+the run sd it predicts for independent piles (``pile_spread``). ``--save DIR``
 keeps each seed's final pile (``seed<k>.npz``: positions, radii, body ids) and result JSON,
 for re-measuring offline. ``--jobs 2`` runs two seeds at a time (one process each; a run's
 wall time is then measured beside the other).
@@ -58,6 +60,8 @@ def run_one(config: str, overrides: dict, seed: int, save: str | None) -> dict:
         "n_rejected_wedges": (m.get("cone") or {}).get("n_rejected_wedges"),
         "n_piles": full.get("n_piles", 1),
         "pile_sd_deg": full.get("pile_sd_deg"),
+        # each pile's own readings (several piles): the within-run spread and the run sd it predicts
+        "piles": {name: [p.get(name) for p in full.get("piles", [])] for name in RESPONSES},
         "pile_height_mm": None if m.get("pile_height_m") is None else round(1e3 * m["pile_height_m"], 2),
         "n_particles": res.n_particles,
         "n_bodies": res.n_bodies,
@@ -93,6 +97,28 @@ def spread(values: list) -> dict:
         "max_deg": float(ok.max()) if ok.size else None,
         "range_deg": float(ok.max() - ok.min()) if ok.size else None,
     }
+
+
+def pile_spread(runs: list[dict]) -> dict | None:
+    """Several piles a run: per response, the pooled sd of the piles within a run (sqrt of the mean
+    within-run variance) and the sd of a run's mean it predicts for independent piles (/ sqrt(n))."""
+    per_run = [r["piles"] for r in runs if r.get("piles") and len(next(iter(r["piles"].values()), [])) > 1]
+    if not per_run:
+        return None
+    out = {}
+    for name in RESPONSES:
+        variances, sizes = [], []
+        for piles in per_run:
+            v = np.array([np.nan if x is None else x for x in piles.get(name, [])], dtype=float)
+            v = v[np.isfinite(v)]
+            if v.size > 1:
+                variances.append(float(v.var(ddof=1)))
+                sizes.append(v.size)
+        if variances:
+            pooled = math.sqrt(float(np.mean(variances)))
+            out[name] = {"within_run_sd_deg": pooled, "predicted_run_sd_deg": pooled / math.sqrt(float(np.mean(sizes))),
+                         "runs": len(variances)}
+    return {"piles_per_run": sorted({len(next(iter(p.values()))) for p in per_run}), "responses": out}
 
 
 def main() -> None:
@@ -165,6 +191,8 @@ def main() -> None:
         "wall_time_mean_s": float(np.mean(walls)),
         "wall_time_range_s": [min(walls), max(walls)],
         "cpu_time_median_s": float(statistics.median(cpus)) if cpus else None,
+        "cpu_time_range_s": [min(cpus), max(cpus)] if cpus else None,
+        "pile_spread": pile_spread(distinct),
         "total_wall_time_s": round(time.perf_counter() - t0, 1),
     }
     if args.summarize:
