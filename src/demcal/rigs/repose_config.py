@@ -82,7 +82,7 @@ class RigConfig(_Section):
     # Independent piles in one run: n_piles cylinders in a row along x, each on its own
     # plate_size_mm square, each filled by its own plant (its own seed); the run's angles are
     # the means over the piles (the paper's physical angle is the mean of 10 tests).
-    n_piles: int = _limit(1, ge=1, le=16, why="piles in a row, each a full repose test")
+    n_piles: int = _limit(1, ge=1, le=16, why="piles of one run side by side; the paper repeats its test 10 times")
 
     @property
     def cylinder_inner_radius(self) -> float:
