@@ -25,6 +25,7 @@ from typing import Any, Literal, Mapping
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from demcal.errors import DemcalError, read_text, warn
+from demcal.measure.repose import DEFAULT_N_SECTORS
 
 # The six parameter names of the contract (paper Table 2 / X1..X6) -> dotted config path.
 INTERACTION_PARAMETERS: dict[str, str] = {
@@ -78,6 +79,10 @@ class RigConfig(_Section):
                                    "the particles instead of releasing a pile")
     # The lift ends when the cylinder bottom is this far above the pile top.
     lift_clearance_mm: float = _limit(10.0, ge=0, le=1000.0, why=_LAB_LENGTH)
+    # Independent piles in one run: n_piles cylinders in a row along x, each on its own
+    # plate_size_mm square, each filled by its own plant (its own seed); the run's angles are
+    # the means over the piles (the paper's physical angle is the mean of 10 tests).
+    n_piles: int = _limit(1, ge=1, le=16, why="piles of one run side by side; the paper repeats its test 10 times")
 
     @property
     def cylinder_inner_radius(self) -> float:
@@ -303,16 +308,30 @@ class MeasureConfig(_Section):
     bins d/2, slab half-width 2.5 d). Leaf piles are rough on the scale of a leaf: wider slabs
     and bins give a steadier envelope."""
 
-    n_sectors: int = Field(36, ge=4)
+    n_sectors: int = Field(DEFAULT_N_SECTORS, ge=4)  # the measurement's own default
     bin_width_mm: float | None = Field(None, gt=0)
     strip_half_width_mm: float | None = Field(None, gt=0)
     min_points: int = Field(5, ge=3)
+    # a flank whose line has R^2 below min_r2, or drops less than min_span_fraction x the pile
+    # height (a plateau), is rejected with its reason and left out of every mean
+    min_r2: float = Field(0.5, ge=0, lt=1)
+    min_span_fraction: float = Field(0.25, ge=0, lt=1)
+    # whole-surface reading (angle_cone_deg): wedges of the height map about a fitted cone axis; 0 = off
+    n_wedges: int = Field(24, ge=0)
+
+    @model_validator(mode="after")
+    def _wedges(self) -> "MeasureConfig":
+        if 0 < self.n_wedges < 4:
+            raise ValueError(f"n_wedges={self.n_wedges}: use 0 (no whole-surface reading) or at least 4")
+        return self
 
 
 class OutputConfig(_Section):
     pictures: bool = True
-    vtu: bool = True
-    # Also write a VTU frame every this many seconds of simulated time (0 -> final state only).
+    vtu: bool = True  # the final state as VTU (vtu/particles_*.vtu, walls_*.vtu and their .pvd)
+    # A time series for ParaView: a VTU frame of particles and walls every this many seconds of
+    # simulated time, listed with their times in vtu/particles.pvd and vtu/walls.pvd (the final
+    # state is the last frame); > 0 writes it even with vtu = false. 0 -> final state only.
     vtu_every_s: float = _limit(0.0, ge=0, le=600.0, why=_SIM_TIME)
 
 
