@@ -15,8 +15,16 @@ a batch of 2 (the 2-core machine). Per strategy and noise level it prints:
 The paper chain decides `verified` by its own one-sample t-test (5 runs, as the paper); the TOST
 on those same 5 runs is printed beside it (`equivalence_on_paper_runs`).
 
+Two families of responses: the `tuning` set (quadratic, saturating, arctan, exp_interaction: the
+surrogate's stop rule and noise handling were tuned on these, with study seeds 1000-1009) and the
+`heldout` set (eight shapes written afterwards and never used to tune it: one dominant factor,
+four that interact strongly, a target only a corner reaches, a non-monotone factor, "small"
+factors that are not small, a plateau just above the target, X1 and X6 as the factors that matter,
+a box whose middle is 9 deg from the target). The JSON names the sets and responses it ran.
+
     python benchmarks/calibration_strategies.py [--seeds 10] [--noise 0.25 2 5] [--jobs 2]
-        [--responses quadratic saturating arctan exp_interaction] [--strategies surrogate paper]
+        [--responses tuning|heldout|all|NAME ...] [--strategies surrogate paper]
+        [--margin DEG] [--max-runs N]
 """
 
 from __future__ import annotations
@@ -63,7 +71,7 @@ def noise_free(shape: str, params: dict) -> float:
     if shape == "exp_interaction":  # exponential approach in X2 scaled by X3, a sine in X4: 3 matter
         return 28.0 + 7.0 * (1.0 - math.exp(-1.2 * (c2 + 1.0))) * (1.0 + 0.3 * c3) + 3.0 * math.sin(1.3 * c4) \
             + 0.2 * c1 + 0.1 * c5 - 0.1 * c6
-    raise ValueError(f"unknown shape {shape}")
+    return heldout_free(shape, params)
 
 
 def response(params: dict, seed: int, out_dir=None, *, shape: str, noise_sd: float) -> dict:
@@ -73,11 +81,53 @@ def response(params: dict, seed: int, out_dir=None, *, shape: str, noise_sd: flo
             "runner": "calibration_strategies (analytic, not DEM)"}
 
 
-SHAPES = ("quadratic", "saturating", "arctan", "exp_interaction")
+def heldout_free(shape: str, params: dict) -> float:
+    """The held-out family: written after the strategy was tuned on the four above, never used to
+    tune it (coded units c1..c6 = X1..X6). Each is a kind of response a repose angle can take that
+    the tuning set lacks."""
+    c1, c2, c3, c4, c5, c6 = coded(params)
+    if shape == "dominant_x1":  # one factor dominates (X1, a restitution); the rest hardly matter
+        return 29.5 + 7.0 * c1 - 0.3 * c2 + 0.25 * c3 + 0.15 * c5 - 0.1 * c4 + 0.1 * c6
+    if shape == "four_interacting":  # X2, X4, X5, X6 matter, with interactions as large as the effects
+        return 32.0 + 2.5 * c2 + 2.0 * c4 + 1.8 * c5 - 1.5 * c6 + 2.0 * c2 * c4 - 1.5 * c5 * c6 + 1.2 * c2 * c5 \
+            + 0.15 * c1 + 0.1 * c3
+    if shape == "corner_only":  # only the (+X2, +X3) corner reaches the target (edge of the box)
+        return 38.5 - 3.0 * c2 - 2.5 * c3 - 1.0 * c2 * c3 + 0.2 * c1 - 0.2 * c5 + 0.1 * c6
+    if shape == "non_monotone":  # strongly curved: rises, then falls along X2; X3 and X5 add
+        return 35.0 + 3.0 * c2 - 4.5 * c2**2 + 1.5 * c3 + 2.0 * c5 - 0.6 * c3 * c5 + 0.15 * c4
+    if shape == "small_not_small":  # X2, X3 lead; X1, X4, X6 add 1-1.5 deg each, one of them curved
+        return 31.0 + 3.5 * c2 + 2.5 * c3 + 1.0 * c4 - 0.9 * c6 + 1.3 * (1.0 - c1**2) + 0.5 * c2 * c3 + 0.2 * c5
+    if shape == "plateau_shoulder":  # saturates over the middle just above the target; it drops near -X2
+        return 34.2 - 9.0 * math.exp(-4.0 * (c2 + 1.0)) * (1.0 - 0.25 * c5) + 0.8 * c3 + 0.1 * c1 - 0.1 * c6
+    if shape == "x1_x6":  # different factors matter: X1 and X6 (with an interaction, curvature)
+        return 32.0 + 3.0 * c1 + 2.5 * c6 + 1.2 * c1 * c6 - 1.0 * c6**2 + 0.2 * c2 + 0.15 * c3 - 0.1 * c5
+    if shape == "far_middle":  # the middle of the box lies 9 deg above the target; the low corner reaches it
+        return 41.5 + 6.0 * c2 + 5.0 * c3 + 1.0 * c2 * c3 - 0.8 * c3**2 + 0.2 * c4 - 0.15 * c6
+    raise ValueError(f"unknown shape {shape}")
 
 
-def config(strategy: str, shape: str, noise_sd: float, seed: int) -> dict:
-    margin = max(0.5, 0.8 * noise_sd)
+# the set the strategy was tuned on, and the held-out set it was never tuned on
+TUNING = ("quadratic", "saturating", "arctan", "exp_interaction")
+HELDOUT = ("dominant_x1", "four_interacting", "corner_only", "non_monotone", "small_not_small",
+           "plateau_shoulder", "x1_x6", "far_middle")
+SHAPES = TUNING + HELDOUT
+RESPONSE_SETS = {"tuning": TUNING, "heldout": HELDOUT, "all": SHAPES}
+
+
+def margin_for(noise_sd: float, margin: float | None = None) -> float:
+    """The equivalence margin: max(0.5, 0.8 sd) (issue 10), or the one given (--margin)."""
+    return margin if margin is not None else max(0.5, 0.8 * noise_sd)
+
+
+def tolerance_for(noise_sd: float, margin: float | None = None) -> float:
+    """Accuracy tolerance: max(0.5, 0.4 sd) (issue 10); with a margin given, half of it (the
+    placement margin the strategy aims for)."""
+    return margin / 2 if margin is not None else max(0.5, 0.4 * noise_sd)
+
+
+def config(strategy: str, shape: str, noise_sd: float, seed: int, margin: float | None = None,
+           max_runs: int = 60) -> dict:
+    margin = margin_for(noise_sd, margin)
     data = {
         "runner": "calibration_strategies:response",
         "runner_options": {"shape": shape, "noise_sd": noise_sd},
@@ -89,23 +139,23 @@ def config(strategy: str, shape: str, noise_sd: float, seed: int) -> dict:
         "verification": {"margin_deg": margin},
     }
     if strategy == "surrogate":
-        data["strategy"] = {"name": "surrogate", "max_runs": 60, "batch": 2}
+        data["strategy"] = {"name": "surrogate", "max_runs": max_runs, "batch": 2}
     else:
         data["strategy"] = {"name": "paper"}
         data["execution"] = {"on_failure": "continue"}
     return data
 
 
-def one_study(job: tuple[str, str, float, int]) -> dict:
-    strategy, shape, noise_sd, seed = job
+def one_study(job: tuple[str, str, float, int, float | None, int]) -> dict:
+    strategy, shape, noise_sd, seed, margin_given, max_runs = job
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from demcal.doe import equivalence_test
     from demcal.study.config import parse_study_config
     from demcal.study.study import run_study
 
-    margin = max(0.5, 0.8 * noise_sd)
-    tolerance = max(0.5, 0.4 * noise_sd)
-    cfg = parse_study_config(config(strategy, shape, noise_sd, seed))
+    margin = margin_for(noise_sd, margin_given)
+    tolerance = tolerance_for(noise_sd, margin_given)
+    cfg = parse_study_config(config(strategy, shape, noise_sd, seed, margin_given, max_runs))
     started = time.perf_counter()
     out: dict = {"strategy": strategy, "shape": shape, "noise_sd": noise_sd, "seed": seed}
     with tempfile.TemporaryDirectory() as tmp:
@@ -138,14 +188,16 @@ def one_study(job: tuple[str, str, float, int]) -> dict:
     return out
 
 
-def summarise(rows: list[dict], strategy: str, noise_sd: float) -> dict:
+def summarise(rows: list[dict], strategy: str, noise_sd: float, margin_given: float | None = None,
+              max_runs: int = 60) -> dict:
     n = len(rows)
+    margin, tolerance = margin_for(noise_sd, margin_given), tolerance_for(noise_sd, margin_given)
     runs = [r["runs"] for r in rows if r.get("runs") is not None]
     rate = lambda key: round(sum(bool(r.get(key)) for r in rows) / n, 3) if n else None  # noqa: E731
-    outside = [r for r in rows if "calibrated_error_deg" in r and abs(r["calibrated_error_deg"]) > max(0.5, 0.8 * noise_sd)]
+    outside = [r for r in rows if "calibrated_error_deg" in r and abs(r["calibrated_error_deg"]) > margin]
     summary = {
         "strategy": strategy, "noise_sd_deg": noise_sd, "studies": n,
-        "margin_deg": max(0.5, 0.8 * noise_sd), "accuracy_tolerance_deg": max(0.5, 0.4 * noise_sd),
+        "margin_deg": margin, "accuracy_tolerance_deg": tolerance,
         "accuracy_rate": rate("accurate"), "verification_rate": rate("verified"),
         "false_verification_rate": rate("false_verified"),
         "false_verification_among_outside": (round(sum(r["false_verified"] for r in outside) / len(outside), 3)
@@ -170,7 +222,7 @@ def summarise(rows: list[dict], strategy: str, noise_sd: float) -> dict:
         summary["targets"] = {"accuracy_rate >= 0.9": summary["accuracy_rate"] >= 0.9,
                               "verification_rate >= 0.8": summary["verification_rate"] >= 0.8,
                               "false_verification_rate <= 0.05": summary["false_verification_rate"] <= 0.05,
-                              "max_runs <= 60": (summary["max_runs"] or 0) <= 60}
+                              f"max_runs <= {max_runs}": (summary["max_runs"] or 0) <= max_runs}
         if noise_sd <= 0.25:
             summary["targets"]["median_runs <= 25"] = (summary["median_runs"] or 0) <= 25
         estimates = [r["seed_sd_estimate_deg"] for r in rows if r.get("seed_sd_estimate_deg")]
@@ -183,24 +235,38 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=10, help="study seeds per response and noise level")
     ap.add_argument("--noise", type=float, nargs="+", default=[0.25, 2.0, 5.0])
-    ap.add_argument("--responses", nargs="+", default=list(SHAPES), choices=SHAPES)
+    ap.add_argument("--responses", nargs="+", default=["tuning"], choices=[*RESPONSE_SETS, *SHAPES],
+                    help="response names or sets: tuning (the four the strategy was tuned on), heldout (the "
+                         "eight it never was), all")
     ap.add_argument("--strategies", nargs="+", default=["surrogate", "paper"], choices=["surrogate", "paper"])
     ap.add_argument("--jobs", type=int, default=2, help="parallel processes (one study each)")
+    ap.add_argument("--margin", type=float, default=None,
+                    help="equivalence margin (deg) for every noise level instead of max(0.5, 0.8 sd); the accuracy "
+                         "tolerance is then half of it")
+    ap.add_argument("--max-runs", type=int, default=60, help="the surrogate's strategy.max_runs (runs in all)")
     ap.add_argument("--first-seed", type=int, default=1000)
     ap.add_argument("--rows", type=Path, default=None, help="also write every study's row to this JSON file")
     a = ap.parse_args()
-    jobs = [(strategy, shape, noise, a.first_seed + i) for strategy in a.strategies for noise in a.noise
+    a.sets = [r for r in a.responses if r in RESPONSE_SETS]
+    a.responses = list(dict.fromkeys(s for r in a.responses for s in RESPONSE_SETS.get(r, (r,))))
+    jobs = [(strategy, shape, noise, a.first_seed + i, a.margin, a.max_runs) for strategy in a.strategies for noise in a.noise
             for shape in a.responses for i in range(a.seeds)]
     started = time.perf_counter()
+    load_start = list(os.getloadavg())
     with ProcessPoolExecutor(max_workers=a.jobs) as pool:
         rows = list(pool.map(one_study, jobs, chunksize=1))
-    results = [summarise([r for r in rows if r["strategy"] == s and r["noise_sd"] == noise], s, noise)
+    results = [summarise([r for r in rows if r["strategy"] == s and r["noise_sd"] == noise], s, noise, a.margin,
+                         a.max_runs)
                for s in a.strategies for noise in a.noise]
-    out = {"benchmark": "calibration_strategies", "target_deg": TARGET, "responses": a.responses,
+    out = {"benchmark": "calibration_strategies", "target_deg": TARGET, "response_sets": a.sets,
+           "responses": a.responses,
+           "tuning_set": [s for s in a.responses if s in TUNING], "heldout_set": [s for s in a.responses if s in HELDOUT],
            "seeds_per_response": a.seeds, "study_seeds": [a.first_seed, a.first_seed + a.seeds - 1],
-           "batch": 2, "surrogate_max_runs": 60, "results": results,
+           "batch": 2, "surrogate_max_runs": a.max_runs, "margin_given_deg": a.margin, "results": results,
            "wall_time_s": round(time.perf_counter() - started, 1),
-           "machine": {"python": platform.python_version(), "cpu_count": os.cpu_count(), "jobs": a.jobs}}
+           "date": time.strftime("%Y-%m-%d %H:%M"),
+           "machine": {"python": platform.python_version(), "cpu_count": os.cpu_count(), "jobs": a.jobs,
+                       "load_average_start": load_start, "load_average_end": list(os.getloadavg())}}
     if a.rows:
         a.rows.write_text(json.dumps(rows, indent=1, default=str))
     print(json.dumps(out, indent=2, default=str))
