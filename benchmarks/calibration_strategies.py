@@ -245,6 +245,7 @@ def main() -> None:
                          "tolerance is then half of it")
     ap.add_argument("--max-runs", type=int, default=60, help="the surrogate's strategy.max_runs (runs in all)")
     ap.add_argument("--first-seed", type=int, default=1000)
+    ap.add_argument("--progress", action="store_true", help="print each finished study as a JSON line on stderr")
     ap.add_argument("--rows", type=Path, default=None, help="also write every study's row to this JSON file")
     a = ap.parse_args()
     a.sets = [r for r in a.responses if r in RESPONSE_SETS]
@@ -253,8 +254,15 @@ def main() -> None:
             for shape in a.responses for i in range(a.seeds)]
     started = time.perf_counter()
     load_start = list(os.getloadavg())
+    rows = []
     with ProcessPoolExecutor(max_workers=a.jobs) as pool:
-        rows = list(pool.map(one_study, jobs, chunksize=1))
+        for row in pool.map(one_study, jobs, chunksize=1):
+            rows.append(row)
+            if a.progress:  # one line per finished study on stderr
+                print(json.dumps({k: row.get(k) for k in ("strategy", "shape", "noise_sd", "seed", "runs", "stop",
+                                                          "calibrated_error_deg", "accurate", "verified",
+                                                          "verification_n", "seed_sd_estimate_deg", "error")},
+                                 default=str), file=sys.stderr, flush=True)
     results = [summarise([r for r in rows if r["strategy"] == s and r["noise_sd"] == noise], s, noise, a.margin,
                          a.max_runs)
                for s in a.strategies for noise in a.noise]

@@ -98,11 +98,59 @@ def within(post: Posterior, target: float, margin: float) -> np.ndarray:
     return stats.norm.cdf((target + margin - post.mean) / post.sd) - stats.norm.cdf((target - margin - post.mean) / post.sd)
 
 
+def log_within(post: Posterior, target: float, margin: float) -> np.ndarray:
+    """log P(|f - target| < margin), accurate far in the tails (where P itself underflows):
+    log(Phi(a) - Phi(b)) = log Phi(a) + log1p(-Phi(b) / Phi(a)), by survival functions above."""
+    a = (target + margin - post.mean) / post.sd
+    b = (target - margin - post.mean) / post.sd
+    above = b > 0  # the whole band below the mean: the upper tail
+    with np.errstate(divide="ignore", invalid="ignore"):
+        near = np.where(above, stats.norm.logsf(b), stats.norm.logcdf(a))
+        far = np.where(above, stats.norm.logsf(a), stats.norm.logcdf(b))
+        out = near + np.log1p(-np.exp(far - near))
+    return np.maximum(np.nan_to_num(out, nan=-1e10, neginf=-1e10), -1e10)
+
+
+# --- the chance that the budget left ends verified and within the placement margin ---------------
+
+NOISE_QUANTILES = (0.1, 0.3, 0.5, 0.7, 0.9)  # the seed variance's posterior, averaged over these
+_LEGENDRE = np.polynomial.legendre.leggauss(16)
+
+
+def tost_pass_probability(bias: np.ndarray, runs: int, noise_sd: float, margin: float, alpha: float) -> np.ndarray:
+    """P(a TOST of `runs` fresh runs passes) at a true difference `bias` from the target: the mean,
+    ~N(bias, sd^2 / n), must lie within +-(margin - t_{1-alpha, n-1} sd / sqrt(n)) (normal
+    approximation, the sd taken as known)."""
+    bias = np.asarray(bias, dtype=float)
+    if runs < 2 or noise_sd <= 0:
+        return (np.abs(bias) < margin).astype(float) if noise_sd <= 0 else np.zeros_like(bias)
+    se = noise_sd / math.sqrt(runs)
+    half = margin - float(stats.t.ppf(1 - alpha, runs - 1)) * se
+    if half <= 0:
+        return np.zeros_like(bias)
+    return np.clip(stats.norm.cdf((half - bias) / se) - stats.norm.cdf((-half - bias) / se), 0.0, 1.0)
+
+
+def success_probability(offset: float, sd: float, noise_sd: float, runs: int, placement: float, margin: float,
+                        alpha: float) -> float:
+    """P(|f - target| < placement and a TOST of `runs` fresh runs passes), f - target ~ N(offset, sd^2):
+    the integral over the band of N(b; offset, sd^2) P_pass(b) db, taken in u = Phi((b - offset) / sd)
+    (Gauss-Legendre), exact for any sd however small."""
+    sd = max(float(sd), 1e-9)
+    low, high = stats.norm.cdf([(-placement - offset) / sd, (placement - offset) / sd])
+    if high - low <= 1e-15:
+        return 0.0
+    nodes, weights = _LEGENDRE
+    u = np.clip(low + (high - low) * (nodes + 1.0) / 2.0, 1e-300, 1.0 - 1e-16)
+    bias = offset + sd * stats.norm.ppf(u)
+    return float(0.5 * (high - low) * np.sum(weights * tost_pass_probability(bias, runs, noise_sd, margin, alpha)))
+
+
 class Model:
     """A fitted GP of the angle over the coded active factors."""
 
     def __init__(self, X: np.ndarray, y: np.ndarray, options: Options, noise_floor_var: float = 0.0,
-                 kernel=None):
+                 kernel=None, noise_ceiling_var: float | None = None):
         from sklearn.exceptions import ConvergenceWarning
         from sklearn.gaussian_process import GaussianProcessRegressor
         from sklearn.gaussian_process.kernels import ConstantKernel, DotProduct, Matern, WhiteKernel
@@ -112,11 +160,15 @@ class Model:
         self.y_scale = scale
         if kernel is None:
             floor = max(1e-6, noise_floor_var / scale**2)
+            # the white noise may not exceed what the replicates allow (their 97.5 % upper limit), nor
+            # twice the whole variance of the runs; never below its floor (bounds in units of var(y))
+            ceiling = 2.0 if noise_ceiling_var is None else noise_ceiling_var / scale**2
+            ceiling = max(ceiling, 4.0 * floor)
             shape = ConstantKernel(1.0, (1e-2, 1e2)) * Matern(
                 length_scale=np.ones(X.shape[1]), length_scale_bounds=options.length_scale_bounds, nu=options.kernel_nu)
             if options.trend:  # + a linear trend (Bayesian linear regression): every run informs the slopes
                 shape = shape + ConstantKernel(0.1, (1e-4, 1e2)) * DotProduct(sigma_0=1.0, sigma_0_bounds="fixed")
-            kernel = shape + WhiteKernel(max(0.1, 1.5 * floor), (floor, 2.0))
+            kernel = shape + WhiteKernel(float(np.clip(0.1, 1.5 * floor, 0.5 * ceiling)), (floor, ceiling))
             optimizer, restarts = "fmin_l_bfgs_b", options.restarts
         else:
             optimizer, restarts = None, 0
@@ -144,6 +196,22 @@ class Model:
         latent = np.maximum(sd**2 - self.noise_var, 1e-12)
         return Posterior(mean, np.sqrt(latent))
 
+    @property
+    def residual_df(self) -> float:
+        """Degrees of freedom of the white noise: n - tr(H), H = K_f (K_f + s^2 I)^-1 the hat
+        matrix, so tr(H) = n - s^2 tr((K_f + s^2 I)^-1) (the effective number of parameters)."""
+        from scipy.linalg import solve_triangular
+
+        inverse_factor = solve_triangular(self.gp.L_, np.eye(len(self.y)), lower=True)
+        return float(self.kernel.k2.noise_level) * float(np.sum(inverse_factor**2))
+
+    def with_noise(self, noise_var: float) -> "Model":
+        """The same shape kernel with the white noise fixed at noise_var (deg^2)."""
+        from sklearn.gaussian_process.kernels import WhiteKernel
+
+        kernel = self.kernel.k1 + WhiteKernel(max(noise_var, 1e-12) / self.y_scale**2, "fixed")
+        return Model(self.X, self.y, None, kernel=kernel)
+
     def conditioned(self, Z: np.ndarray) -> "Model":
         """The same kernel, the pending points added at their predicted mean (kriging believer)."""
         if len(Z) == 0:
@@ -151,9 +219,10 @@ class Model:
         Z = np.atleast_2d(Z)
         return Model(np.vstack([self.X, Z]), np.concatenate([self.y, self.posterior(Z).mean]), None, kernel=self.kernel)
 
-    def variance_reduction(self, at: np.ndarray, Z: np.ndarray) -> np.ndarray:
+    def variance_reduction(self, at: np.ndarray, Z: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
         """How much one more run at each z lowers the posterior variance of f(at):
-        cov(f(at), f(z))^2 / (var f(z) + noise)."""
+        cov(f(at), f(z))^2 / (var f(z) + noise); with several points `at` and `weights`, the
+        weighted sum of those reductions."""
         k1 = self.kernel.k1  # the noise-free part
         Xt = self.gp.X_train_
         L = self.gp.L_
@@ -162,10 +231,10 @@ class Model:
         a = np.atleast_2d(at)
         va = solve_triangular(L, k1(Xt, a), lower=True)
         vz = solve_triangular(L, k1(Xt, Z), lower=True)
-        cov = k1(a, Z)[0] - (va.T @ vz)[0]
+        cov = k1(a, Z) - va.T @ vz
         var_z = k1.diag(Z) - np.sum(vz**2, axis=0)
         noise = float(self.kernel.k2.noise_level)
-        return cov**2 / (np.maximum(var_z, 0.0) + noise)
+        return (weights @ cov**2 if weights is not None else cov[0] ** 2) / (np.maximum(var_z, 0.0) + noise)
 
 
 class Strategy(_Strategy):
@@ -264,6 +333,7 @@ class Strategy(_Strategy):
         prior = np.zeros(len(names))
         for n in active:
             prior[names.index(n)] = self._coded_value(n, opt.prior.get(n, cfg.factor(n).middle))
+        self._prior = prior
         batch = self._batch_size()
         candidates = self._candidates(prior)
         sequence: list[dict[str, Any]] = []
@@ -283,30 +353,44 @@ class Strategy(_Strategy):
             model = self._fit(X, y)
             best = self._candidate(model, candidates, target, margin, prior)
             noise_sd = math.sqrt(model.noise_var)
-            reserve = self._verification_reserve(noise_sd, verification_margin, margin)
+            left = opt.max_runs - self._used
+            outlook = self._outlook(model, best, X, y, left, batch, target, margin, verification_margin)
+            reserve = outlook["floor"]
             iterations.append({"batch": len(iterations) + 1, "runs_used": self._used, "noise_sd_deg": noise_sd,
                                "predicted_deg": best["mean"], "posterior_sd_deg": best["sd"],
                                "probability": best["probability"], "params": self._actual(best["x"]),
-                               "length_scales": dict(zip(names, model.length_scales.tolist()))})
+                               "length_scales": dict(zip(names, model.length_scales.tolist())),
+                               "success_probability": outlook["now"], "success_after_search": outlook["later"],
+                               "search_runs_planned": outlook["more"], "verification_runs": outlook["runs"],
+                               "noise_sd_nodes_deg": outlook["noise_sd"]})
             on_slice = len(y) - initial_count
             measured = self._replicates(X, y)[1] >= MIN_REPLICATE_DF or opt.batch == 1 and on_slice >= 2 * MIN_SEQUENTIAL
-            if (best["probability"] >= opt.probability and on_slice >= MIN_SEQUENTIAL and measured
-                    and self._still_sure(model, best, X, y, target, verification_margin, margin)):
+            ready = on_slice >= MIN_SEQUENTIAL and measured
+            if ready and outlook["now"] >= opt.probability:
                 stop_kind = "reached"
-                stop_reason = (f"P(|angle - {target:g}| < {margin:g} deg) = {best['probability']:.3f} >= "
-                               f"{opt.probability} at the candidate (predicted {best['mean']:.3f} +- {best['sd']:.3f} "
-                               f"deg) after {self._used} runs")
+                stop_reason = (f"P(|angle - {target:g}| < {margin:g} deg and the verification passes with the "
+                               f"{outlook['runs']} runs left) = {outlook['now']:.3f} >= {opt.probability} at the "
+                               f"candidate (predicted {best['mean']:.3f} +- {best['sd']:.3f} deg, P within the "
+                               f"placement margin {best['probability']:.3f}) after {self._used} runs")
                 break
             # only once the seed noise is measured: an early model that explains noise as shape
             # can put the whole box on one side of the target by mistake
-            reach = self._reachable(model, candidates, target, y) if measured and on_slice >= MIN_SEQUENTIAL else None
+            reach = self._reachable(model, candidates, target, y) if ready else None
             if reach is not None:
                 stop_kind, stop_reason = "unreachable", reach
                 break
-            room = opt.max_runs - reserve - self._used
+            if ready and outlook["more"] == 0 and outlook["now"] >= 1e-3:
+                stop_kind = "balanced"
+                stop_reason = (f"more search would cost the verification more than it gains: P(|angle - {target:g}| "
+                               f"< {margin:g} deg and the verification passes) = {outlook['now']:.3f} with all "
+                               f"{outlook['runs']} runs left for the verification, at most {outlook['later']:.3f} "
+                               f"after another batch of search (at the measured seed sd {noise_sd:.3g} deg), "
+                               f"after {self._used} runs")
+                break
+            room = left - reserve
             if room <= 0:
                 stop_kind = "budget"
-                stop_reason = self._budget_message(best, noise_sd, margin, reserve, verification_margin)
+                stop_reason = self._budget_message(best, outlook, margin, verification_margin)
                 break
             q = min(batch, room)
             points, reasons = self._plan_batch(model, best, candidates, target, margin, q, next_point, planned)
@@ -333,7 +417,8 @@ class Strategy(_Strategy):
         uncertainty = {"seed_sd_deg": noise_sd, "posterior_sd_deg": best["sd"], "predicted_deg": best["mean"],
                        "probability": best["probability"], "margin_deg": margin, "stop": stop_kind,
                        "contour_ranges": contour["ranges"], "contour_fraction": contour["fraction"],
-                       "runs_used": self._used, "verification_reserve": reserve}
+                       "runs_used": self._used, "verification_reserve": reserve,
+                       "success_probability": outlook["now"], "verification_runs_left": outlook["runs"]}
         decisions.append(Decision("stop", stop_kind, stop_reason))
         decisions.append(Decision("calibrated set", self._actual(best["x"]), (
             f"the setting most likely within +-{margin:g} deg of {target:g} deg near the prior (P = "
@@ -416,31 +501,91 @@ class Strategy(_Strategy):
             return 0.0
         return ss / df * float(stats.chi2.ppf(0.5, df)) / df
 
-    def _still_sure(self, model: Model, best: dict[str, Any], X: np.ndarray, y: np.ndarray, target: float,
-                    verification_margin: float, margin: float) -> bool:
-        """The stop rule again with a pessimistic seed noise where one run's noise may be as large
-        as the verification margin: the upper quartile limit of the replicate variance,
-        s^2_pooled * df / chi2_{0.25, df}, where it exceeds the model's and the margin. There a
-        few replicates that happened to agree, and a model that learned its noise from them, would
-        stop the search sure of a set that is off by more than the verification can absorb
-        (measured at 2 deg noise: 0.875 of the calibrations within 0.8 deg without the check,
-        0.975 with it). Quieter models keep their own noise (the check would only cost runs)."""
+    def _noise_ceiling(self, X: np.ndarray, y: np.ndarray) -> float | None:
+        """An upper limit of the seed variance from repeated settings (None with fewer than 2
+        degrees of freedom): the 97.5 % limit s^2_pooled df / chi2_{0.025, df}. Above it the white
+        noise would be explaining factor effects as seed noise, which the replicates rule out."""
         ss, df = self._replicates(X, y)
-        if df < 1 or ss <= 0:
-            return True
-        pessimistic = ss / df * df / float(stats.chi2.ppf(0.25, df))
-        if pessimistic <= model.noise_var or math.sqrt(pessimistic) < verification_margin:
-            return True
-        from sklearn.gaussian_process.kernels import WhiteKernel
-
-        kernel = model.kernel.k1 + WhiteKernel(pessimistic / model.y_scale**2, "fixed")
-        refit = Model(model.X, model.y, self.options, kernel=kernel)
-        probability = float(within(refit.posterior(best["x"][None, :]), target, margin)[0])
-        best["pessimistic_probability"] = probability
-        return probability >= self.options.probability
+        if df < MIN_REPLICATE_DF or ss <= 0:
+            return None
+        return ss / float(stats.chi2.ppf(0.025, df))
 
     def _fit(self, X: np.ndarray, y: np.ndarray) -> Model:
-        return Model(X, y, self.options, noise_floor_var=self._noise_floor(X, y))
+        return Model(X, y, self.options, noise_floor_var=self._noise_floor(X, y),
+                     noise_ceiling_var=self._noise_ceiling(X, y))
+
+    # --- the stop rule: what the budget left can still give -------------------------------------------
+
+    def _noise_nodes(self, model: Model, X: np.ndarray, y: np.ndarray) -> list[float]:
+        """Seed variances the stop rule averages over: the 0.1, 0.3, ..., 0.9 quantiles of the
+        variance's posterior, s^2 df / chi2_df (Jeffreys prior), with s^2 the model's white noise
+        and df its residual degrees of freedom, n - tr(H) (H the GP's hat matrix), or the
+        replicates' if more. The white noise is learned from every run, not from the replicates
+        alone: a few replicate pairs (2 degrees of freedom leave the sd uncertain by a factor of
+        3) would make the rule hopeless at any noise; a handful of runs, most explained by the
+        shape, leaves it appropriately unsure."""
+        df = max(model.residual_df, float(self._replicates(X, y)[1]))
+        if df < 1.0:
+            return [model.noise_var]
+        return [model.noise_var * df / float(stats.chi2.ppf(1.0 - p, df)) for p in NOISE_QUANTILES]
+
+    def _verification_cap(self) -> int:
+        """The most runs the verification may take (beside the strategy's budget)."""
+        cfg = self.cfg
+        if cfg.verification_test != "equivalence":
+            return cfg.verification.runs
+        return cfg.verification.max_runs if cfg.verification.max_runs is not None else 10**9
+
+    def _verification_floor(self, noise_sd: float, verification_margin: float) -> int:
+        """The fewest runs the search leaves for the verification: what a TOST needs at the
+        measured seed sd for a set right on the target (80 % power), within verification.runs and
+        its cap -- the search never spends the budget a verification needs."""
+        from demcal.doe import equivalence_runs_needed
+
+        cfg = self.cfg
+        if cfg.verification_test != "equivalence":
+            return cfg.verification.runs
+        needed = equivalence_runs_needed(noise_sd, verification_margin, bias=0.0, alpha=cfg.verification.alpha)
+        return int(min(self._verification_cap(), max(cfg.verification.runs, needed)))
+
+    def _outlook(self, model: Model, best: dict[str, Any], X: np.ndarray, y: np.ndarray, left: int, batch: int,
+                 target: float, margin: float, verification_margin: float) -> dict[str, Any]:
+        """The chance that the study ends with its set within the placement margin m AND verified
+        (a TOST within +-M at fresh seeds), if the search stops now -- every run left goes to the
+        verification -- or after j more search runs (j = batch, 2 batch, ...):
+
+          now  = E[1{|f - T| < m} P_pass(f - T; n = left)],  f ~ N(mu, s^2) at the candidate,
+          j    = E[1{|f - T| < m} P_pass(f - T; n = left - j)],  f ~ N(T, s_j^2), 1/s_j^2 = 1/s^2 + j/tau^2
+
+        (after more search the candidate is re-chosen on the target with the smaller sd that j
+        more runs there would give), each averaged over the seed-noise nodes. The search goes on
+        while some j beats stopping now: so the budget is split between search and verification
+        by the measured seed sd and the TOST's need, not by a fixed share."""
+        cfg = self.cfg
+        alpha = cfg.verification.alpha
+        cap = self._verification_cap()
+        nodes = self._noise_nodes(model, X, y)
+        floor = self._verification_floor(math.sqrt(float(np.median(nodes))), verification_margin)
+        equivalence = cfg.verification_test == "equivalence"
+        horizon = list(range(0, max(0, left - floor) + 1, max(1, batch))) or [0]
+        value = np.zeros(len(horizon))
+        x = best["x"][None, :]
+        for var in nodes:
+            fixed = model if len(nodes) == 1 else model.with_noise(var)
+            post = fixed.posterior(x)
+            mu, sd, tau = float(post.mean[0]), float(post.sd[0]), math.sqrt(var)
+            for i, j in enumerate(horizon):
+                runs = min(max(left - j, 0), cap)
+                offset, spread = (mu - target, sd) if j == 0 else (0.0, 1.0 / math.sqrt(1.0 / sd**2 + j / var))
+                if equivalence:
+                    value[i] += success_probability(offset, spread, tau, runs, margin, verification_margin, alpha)
+                else:  # the t-test decides: the placement alone
+                    value[i] += float(within(Posterior(np.array([offset]), np.array([spread])), 0.0, margin)[0])
+        value /= len(nodes)
+        later = float(np.max(value[1:])) if len(value) > 1 else 0.0
+        return {"now": float(value[0]), "later": later, "more": int(horizon[int(np.argmax(value))]),
+                "runs": int(min(left, cap)), "floor": floor,
+                "noise_sd": [math.sqrt(v) for v in nodes]}
 
     # --- the acquisition --------------------------------------------------------------------------------
 
@@ -469,16 +614,17 @@ class Strategy(_Strategy):
         return rows[np.all(np.abs(rows[:, others]) < 1e-9, axis=1)] if len(others) else rows
 
     def _loss(self, post: Posterior, X: np.ndarray, target: float, margin: float, prior: np.ndarray) -> np.ndarray:
-        """-P(|f(x) - target| < margin) + prior_weight * d^2: the stop rule's own probability, and
-        a preference for the prior (d^2: mean squared coded distance, 1 from the centre to a corner)
-        that picks one setting among the many on the target contour. Far from any chance (all P
-        below 1e-9) the expected squared deviation (mu - target)^2 + sigma^2 ranks instead."""
+        """-log[P(|f(x) - target| < margin) (1 - prior_weight d^2)]: the placement probability, and a
+        preference for the prior (d^2: mean squared coded distance, 1 from the centre to a corner)
+        that picks one setting among the many on the target contour. The preference scales the
+        probability (a corner gives up the fraction prior_weight of its own), so it can only choose
+        between settings about as likely to be on target, never pull the search back to the centre
+        where the target is not: with the target far from the prior every probability is small,
+        and the log (exact in the tails) still ranks them (an additive preference, tried first,
+        kept the search at a centre 6 deg off while the corner held the target)."""
         distance = np.sum((X[:, self._search] - prior[self._search]) ** 2, axis=1) / len(self._search)
-        probability = within(post, target, margin)
-        if float(np.max(probability)) < 1e-9:
-            scale = margin**2
-            return ((post.mean - target) ** 2 + post.sd**2) / scale + self.options.prior_weight * distance
-        return -probability + self.options.prior_weight * distance
+        preference = np.maximum(1.0 - self.options.prior_weight * distance, 1e-12)
+        return -(log_within(post, target, margin) + np.log(preference))
 
     def _candidate(self, model: Model, candidates: np.ndarray, target: float, margin: float,
                    prior: np.ndarray) -> dict[str, Any]:
@@ -521,11 +667,11 @@ class Strategy(_Strategy):
             reasons.append({"kind": "replicate", "mean": best["mean"], "sd": best["sd"], "reason": (
                 f"a replicate of the candidate: the seed noise is measured by repeated settings ({df} degree(s) of "
                 f"freedom so far, {MIN_REPLICATE_DF} wanted) before the model's sd is trusted")})
+        near, weights = self._contour_weights(model, best, candidates, target, margin)
         while len(chosen) < q:
             fantasy = model.conditioned(np.array(chosen))
             pool = np.vstack([candidates, np.array(chosen), self._observed(model)])
-            at = best["x"]
-            gain = fantasy.variance_reduction(at, pool)
+            gain = fantasy.variance_reduction(near, pool, weights)
             z = np.round(pool[int(np.argmax(gain))], 6)
             post = model.posterior(z[None, :])
             replicate = tuple(z) in observed or any(np.allclose(z, c) for c in chosen)
@@ -550,6 +696,21 @@ class Strategy(_Strategy):
             points.append(DesignPoint(number, params, 1))
         return points, reasons
 
+    def _contour_weights(self, model: Model, best: dict[str, Any], candidates: np.ndarray, target: float,
+                         margin: float, count: int = 32) -> tuple[np.ndarray, np.ndarray]:
+        """Where the batch's other runs should teach the model: the candidate (half the weight) and
+        the `count` settings next most likely on the target contour near the prior (the rest, in
+        proportion to P(|f - target| < m) (1 - prior_weight d^2)). Learning only the candidate's
+        own value (its replicates) pins down a setting whose mean may drift off target, with
+        nothing learned about where else the contour runs (measured on the tuning set: a corner
+        run 20 times, 0.4-0.7 deg off, while the contour crossed the box beside it)."""
+        loss = self._loss(model.posterior(candidates), candidates, target, margin, self._prior)
+        order = np.argsort(loss, kind="stable")[:count]
+        score = np.exp(-(loss[order] - float(np.min(loss[order]))))
+        near = np.vstack([best["x"][None, :], candidates[order]])
+        weights = np.concatenate([[0.5], 0.5 * score / float(np.sum(score))])
+        return near, weights
+
     def _reachable(self, model: Model, candidates: np.ndarray, target: float, y: np.ndarray) -> str | None:
         """A reason to stop when the whole box is predicted (99 %) above or below the target, and
         the runs agree (95 % of them on that side): a model that took the effects for noise (a
@@ -562,32 +723,23 @@ class Strategy(_Strategy):
                     "at 99 % over all settings): widen or move the factor ranges so they bracket the target")
         return None
 
-    def _verification_reserve(self, noise_sd: float, verification_margin: float, margin: float) -> int:
-        """Runs to keep for verification: what a TOST needs at the measured seed sd if the set is
-        off by half the placement margin (80 % power), within verification.runs..max_runs."""
-        from demcal.doe import equivalence_runs_needed
-
-        cfg = self.cfg
-        if cfg.verification_test != "equivalence":
-            return cfg.verification.runs
-        needed = equivalence_runs_needed(noise_sd, verification_margin, bias=margin / 2, alpha=cfg.verification.alpha)
-        return int(min(cfg.verification_max_runs, max(cfg.verification.runs, needed)))
-
-    def _budget_message(self, best: dict[str, Any], noise_sd: float, margin: float, reserve: int,
+    def _budget_message(self, best: dict[str, Any], outlook: dict[str, Any], margin: float,
                         verification_margin: float) -> str:
         """Why the search stopped on budget, and the budget the measured noise calls for: the runs'
-        worth of information the stop rule needs at the candidate, n = (z tau / gap)^2 with gap the
+        worth of information the placement needs at the candidate, n = (z tau / gap)^2 with gap the
         room left between the candidate's mean and the margin (the whole margin if it proves on
-        target), plus a TOST's runs at the same noise."""
+        target), plus a TOST's runs at the same noise for a set off by half the placement margin."""
         from demcal.doe import equivalence_runs_needed
 
         opt = self.options
+        noise_sd = float(np.median(outlook["noise_sd"]))
         z = stats.norm.ppf(0.5 + opt.probability / 2)
         off = abs(best["mean"] - self.core.target)
         gap = margin - off
         now = noise_sd**2 / max(best["sd"] ** 2, 1e-12)  # runs' worth of information at the candidate
-        head = (f"the budget strategy.max_runs = {opt.max_runs} is spent ({self._used} runs, {reserve} kept for "
-                f"verification) at P = {best['probability']:.3f} < {opt.probability}")
+        head = (f"the budget strategy.max_runs = {opt.max_runs} is spent ({self._used} runs, {outlook['runs']} left "
+                f"for verification, at least {outlook['floor']} needed) at P = {outlook['now']:.3f} < "
+                f"{opt.probability} that the set is within +-{margin:g} deg and the verification passes")
         if gap <= 0:
             head += (f"; the best setting is predicted {best['mean']:.2f} deg, {off:.2f} deg from the target (more than "
                      f"the +-{margin:g} deg placement margin): more runs may move it, or the ranges miss the target")

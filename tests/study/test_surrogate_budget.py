@@ -1,0 +1,139 @@
+"""The surrogate's split of the budget between search and verification: the TOST pass and success
+probabilities against Monte-Carlo studies of the TOST itself (sample sd, t quantile, hand-computed),
+the residual degrees of freedom of the white noise, and the stop rule's outlook (more search where
+it helps, a "balanced" stop where the seed sd makes more search useless)."""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from demcal.study.strategies.surrogate import (Options, Posterior, Strategy, success_probability,
+                                               tost_pass_probability)
+
+ALPHA = 0.05
+
+
+def monte_carlo_tost(bias: np.ndarray, runs: int, noise_sd: float, margin: float, rng) -> np.ndarray:
+    """Whether a TOST of `runs` N(bias, sd^2) draws passes, one study per bias, computed by hand:
+    the (1 - 2 alpha) CI mean +- t_{1-alpha, n-1} s / sqrt(n) inside +-margin (Schuirmann 1987)."""
+    draws = rng.normal(bias[:, None], noise_sd, size=(len(bias), runs))
+    mean, s = draws.mean(axis=1), draws.std(axis=1, ddof=1)
+    half = stats.t.ppf(1 - ALPHA, runs - 1) * s / math.sqrt(runs)
+    return (mean - half > -margin) & (mean + half < margin)
+
+
+@pytest.mark.parametrize("bias, runs, noise_sd, margin", [(0.0, 12, 2.0, 2.0), (0.8, 20, 2.0, 2.0),
+                                                          (1.5, 30, 2.0, 2.0), (0.1, 6, 0.25, 0.5),
+                                                          (0.0, 40, 5.0, 2.0)])
+def test_tost_pass_probability_matches_simulated_tosts(bias, runs, noise_sd, margin):
+    rng = np.random.default_rng(7)
+    passed = monte_carlo_tost(np.full(40000, bias), runs, noise_sd, margin, rng)
+    simulated = float(np.mean(passed))
+    predicted = float(tost_pass_probability(np.array([bias]), runs, noise_sd, margin, ALPHA)[0])
+    # the normal approximation (sd taken as known) against the real test: within 0.035 (+ 4 MC se)
+    tolerance = 0.035 + 4 * math.sqrt(max(simulated * (1 - simulated), 1e-4) / len(passed))
+    assert abs(predicted - simulated) < tolerance, (predicted, simulated)
+
+
+@pytest.mark.parametrize("offset, sd, noise_sd, runs, placement, margin", [
+    (0.0, 0.5, 2.0, 12, 1.0, 2.0),    # on target, a typical sd-2 calibration
+    (0.6, 0.4, 2.0, 20, 1.0, 2.0),    # off by more than the candidate's sd
+    (0.0, 1.5, 2.0, 10, 1.0, 2.0),    # unsure placement: the indicator cuts the band
+    (0.05, 0.1, 0.25, 5, 0.25, 0.5),  # the quiet model
+    (0.3, 0.8, 5.0, 40, 1.0, 2.0),    # noisy: the verification is the limit
+    (0.0, 1e-4, 2.0, 12, 1.0, 2.0),   # a tiny sd: P_pass(offset) itself
+])
+def test_success_probability_matches_a_monte_carlo_study(offset, sd, noise_sd, runs, placement, margin):
+    """P(|f - T| < placement and a TOST of `runs` fresh runs passes), f - T ~ N(offset, sd^2):
+    drawn as studies -- a true angle, then `runs` seeded runs and the TOST by hand."""
+    rng = np.random.default_rng(11)
+    truth = rng.normal(offset, sd, size=60000)
+    success = (np.abs(truth) < placement) & monte_carlo_tost(truth, runs, noise_sd, margin, rng)
+    simulated = float(np.mean(success))
+    predicted = success_probability(offset, sd, noise_sd, runs, placement, margin, ALPHA)
+    tolerance = 0.035 + 4 * math.sqrt(max(simulated * (1 - simulated), 1e-4) / len(success))
+    assert abs(predicted - simulated) < tolerance, (predicted, simulated)
+    assert 0.0 <= predicted <= 1.0
+
+
+def test_success_probability_limits():
+    # far off target: no chance; a verification of one run cannot pass
+    assert success_probability(10.0, 0.3, 2.0, 30, 1.0, 2.0, ALPHA) == pytest.approx(0.0, abs=1e-12)
+    assert success_probability(0.0, 0.3, 2.0, 1, 1.0, 2.0, ALPHA) == 0.0
+    # noise so large the TOST's half-width exceeds the margin: zero
+    assert success_probability(0.0, 0.3, 20.0, 10, 1.0, 2.0, ALPHA) == 0.0
+    # more verification runs never lower the chance; a surer placement never lowers it on target
+    by_runs = [success_probability(0.2, 0.5, 2.0, n, 1.0, 2.0, ALPHA) for n in (5, 10, 20, 40, 80)]
+    assert by_runs == sorted(by_runs) and by_runs[-1] > 0.9
+    by_sd = [success_probability(0.0, s, 2.0, 30, 1.0, 2.0, ALPHA) for s in (1.5, 1.0, 0.5, 0.25)]
+    assert by_sd == sorted(by_sd)
+
+
+def test_residual_degrees_of_freedom_of_the_white_noise():
+    """n - tr(H): about n - p for a GP that is a p-parameter linear fit in disguise, and a noise
+    variance whose posterior quantiles bracket the planted sd."""
+    from demcal.study.strategies.surrogate import Model
+
+    rng = np.random.default_rng(3)
+    X = rng.uniform(-1, 1, size=(40, 2))
+    y = 30.0 + 3.0 * X[:, 0] - 2.0 * X[:, 1] + rng.normal(0.0, 1.0, size=40)
+    model = Model(X, y, Options(length_scale_bounds=(0.3, 100.0)))
+    # a smooth, nearly planar fit uses a few effective parameters (3 for a plane)
+    assert 30.0 < model.residual_df < 38.0
+    assert 0.6 < math.sqrt(model.noise_var) < 1.4
+
+
+class _FixedModel:
+    """A stand-in GP: a fixed posterior at the candidate, whatever the noise."""
+
+    def __init__(self, mean: float, sd: float, noise_var: float, residual_df: float = 60.0):
+        self.mean, self.sd, self.noise_var, self.residual_df = mean, sd, noise_var, residual_df
+
+    def with_noise(self, noise_var: float) -> "_FixedModel":
+        return self
+
+    def posterior(self, x) -> Posterior:
+        return Posterior(np.array([self.mean]), np.array([self.sd]))
+
+
+def _strategy(max_runs: int = 60, verification_max_runs=None) -> Strategy:
+    verification = SimpleNamespace(alpha=ALPHA, runs=5, max_runs=verification_max_runs)
+    cfg = SimpleNamespace(verification=verification, verification_test="equivalence")
+    strategy = Strategy(SimpleNamespace(cfg=cfg), Options(max_runs=max_runs, batch=2))
+    return strategy
+
+
+def _outlook(mean: float, sd: float, noise_sd: float, left: int, margin: float = 2.0):
+    strategy = _strategy()
+    model = _FixedModel(mean, sd, noise_sd**2)
+    empty = np.zeros((0, 1))
+    return strategy._outlook(model, {"x": np.zeros(1)}, empty, np.zeros(0), left, 2, 32.62, margin / 2, margin)
+
+
+def test_the_outlook_searches_on_where_search_pays():
+    # seed sd 2, the candidate's sd 0.8 against a placement margin of 1: more search raises the
+    # chance of ending placed and verified, and the runs left allow it
+    outlook = _outlook(32.8, 0.8, 2.0, left=40)
+    assert outlook["more"] > 0 and outlook["later"] > outlook["now"] + 0.05
+    assert outlook["floor"] == 9  # a TOST at sd 2, +-2 deg, on target, 80 % power (Chow: 9 runs)
+
+
+def test_the_balanced_stop_where_the_seed_sd_makes_search_useless():
+    # seed sd 5 against +-2 deg: each search run costs the verification more than it gains
+    outlook = _outlook(32.7, 0.5, 5.0, left=70)
+    assert outlook["more"] == 0 and outlook["now"] >= outlook["later"]
+    # the same placement at seed sd 2 has room to spare: verification almost sure either way
+    quiet = _outlook(32.7, 0.5, 2.0, left=70)
+    assert quiet["now"] > outlook["now"]
+
+
+def test_the_search_never_eats_the_verification_floor():
+    # 12 runs left at seed sd 2: the floor (9) leaves one batch of search at most
+    outlook = _outlook(32.8, 0.8, 2.0, left=12)
+    assert outlook["more"] <= 12 - outlook["floor"]
+    assert outlook["runs"] == 12
