@@ -227,7 +227,7 @@ def summarise(rows: list[dict], strategy: str, noise_sd: float, margin_given: fl
             summary["targets"]["median_runs <= 25"] = (summary["median_runs"] or 0) <= 25
         estimates = [r["seed_sd_estimate_deg"] for r in rows if r.get("seed_sd_estimate_deg")]
         summary["median_seed_sd_estimate_deg"] = round(statistics.median(estimates), 3) if estimates else None
-        summary["stops"] = {k: sum(r.get("stop") == k for r in rows) for k in ("reached", "budget", "unreachable")}
+        summary["stops"] = {k: sum(r.get("stop") == k for r in rows) for k in ("reached", "balanced", "budget", "unreachable")}
     return summary
 
 

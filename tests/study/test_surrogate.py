@@ -59,7 +59,9 @@ def test_the_surrogate_calibrates_a_planted_noisy_surface(surrogate_run):
     # the noise-free angle at the calibrated set lies within the placement margin (half the verification's)
     assert abs(noise_free(result.calibrated) - 32.62) < MARGIN / 2
     u = result.calibration.uncertainty
-    assert u["stop"] == "reached" and u["probability"] >= 0.95
+    # stopped by its rule: sure enough of ending placed and verified ("reached"), or more search
+    # would cost more runs per verified calibration than it saves ("balanced"); not the budget
+    assert u["stop"] in ("reached", "balanced") and u["probability"] >= 0.9 and u["success_probability"] >= 0.85
     assert 0.3 < u["seed_sd_deg"] < 1.0  # the planted seed sd is 0.6
     assert 0 < u["posterior_sd_deg"] < MARGIN / 2
     # the calibrated set is one of many: each searched factor's range along the target contour

@@ -93,6 +93,7 @@ class _FixedModel:
 
     def __init__(self, mean: float, sd: float, noise_var: float, residual_df: float = 60.0):
         self.mean, self.sd, self.noise_var, self.residual_df = mean, sd, noise_var, residual_df
+        self.y = np.zeros(int(residual_df))  # n = df: no correction of the white noise
 
     def with_noise(self, noise_var: float) -> "_FixedModel":
         return self
@@ -108,8 +109,9 @@ def _strategy(max_runs: int = 60, verification_max_runs=None) -> Strategy:
     return strategy
 
 
-def _outlook(mean: float, sd: float, noise_sd: float, left: int, margin: float = 2.0):
+def _outlook(mean: float, sd: float, noise_sd: float, left: int, margin: float = 2.0, used: int = 20):
     strategy = _strategy()
+    strategy._used = used
     model = _FixedModel(mean, sd, noise_sd**2)
     empty = np.zeros((0, 1))
     return strategy._outlook(model, {"x": np.zeros(1)}, empty, np.zeros(0), left, 2, 32.62, margin / 2, margin)

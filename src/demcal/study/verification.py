@@ -5,7 +5,8 @@ also Welch's two-sample test) and the equivalence test (TOST) against target +- 
 the 95 % CI of the mean. `verification.test` (default: the strategy's) decides `verified`.
 The equivalence test is sequential: `runs` first; while the (1 - 2 alpha) CI straddles a margin
 edge, more runs (as many as the normal approximation says the TOST needs at the observed sd and
-bias, at least one batch) up to `max_runs` or the strategy's remaining budget.
+bias, at least one batch, at most doubling the runs per look) up to `max_runs` or the strategy's
+remaining budget.
 """
 
 from __future__ import annotations
@@ -78,14 +79,17 @@ def run_verification(core: StudyCore, calibration: Calibration, *, budget: int |
         if test != "equivalence" or tost.decision != "undecided" or n >= most or tost.warning:
             break
         needed = equivalence_runs_needed(tost.sd, margin, bias=tost.mean - target, alpha=alpha)
-        step = max(batch, needed - len(values))
+        # at most double the runs per look: the bias of a few runs is itself noisy (at 5 runs its
+        # se is sd / 2.2), and the TOST's need grows as 1 / (margin - |bias|)^2, so one look's
+        # bad luck would otherwise commit the study to 40 runs where 10-20 decide
+        step = max(batch, min(needed - len(values), len(values)))
         step = int(math.ceil(step / batch) * batch)
         new_n = min(most, n + step)
         decisions.append(Decision("more verification runs", new_n, (
             f"after {len(values)} runs the {100 * (1 - 2 * alpha):g} % CI {tost.ci_tost[0]:.3f}..{tost.ci_tost[1]:.3f} "
             f"deg straddles an edge of {target:g} +- {margin:g}: undecided; at sd {tost.sd:.3g} and mean "
             f"{tost.mean:.3f} the TOST needs about {needed} runs (80 % power): running {new_n} "
-            f"(at most {most})")))
+            f"(at most twice the runs so far, at most {most})")))
         core.log(f"verification: {decisions[-1].reason}")
         n = new_n
     with warnings.catch_warnings():

@@ -16,12 +16,18 @@
    deviation (mu - target)^2 + sigma^2 instead, tried first, settles on a well-known setting that
    is off target rather than try an unknown one on it: its sigma^2 rewards what is known.) Each
    batch runs the candidate, a replicate of it while the seed noise has fewer than 2 degrees of
-   freedom, then the points that most reduce the posterior variance at it (a replicate when the
-   noise calls for it), the GP conditioned on the batch's pending points ("kriging believer").
-4. Stop: P(|f(x) - target| < m) >= probability (0.95) at the candidate, with m the placement
-   margin (default half the verification margin: the other half is the verification CI's), or
-   the budget `max_runs` (verification included) is spent -- then the decision says how many
-   runs it would take at the measured noise.
+   freedom, then the points that most reduce the posterior variance at the candidate (half the
+   weight) and at the settings next most likely on the target contour (the other half), the GP
+   conditioned on the batch's pending points ("kriging believer").
+4. Stop, on the chance that the study ends placed AND verified: S = P(|f - target| < m and a
+   TOST of the runs left passes), f ~ N(mu, s^2) at the candidate (`success_probability`), the
+   seed sd averaged over its posterior (the white noise with its residual degrees of freedom
+   n - tr(H)). "reached": S >= probability (0.95); "balanced": no number of further search runs
+   (each one a run the verification loses) is expected to raise S -- the budget is split between
+   search and verification by the measured seed sd, not by a fixed share; "budget": the runs
+   left are what a TOST on target needs (80 % power) -- then the decision says how many runs it
+   would take; "unreachable": the box is predicted (99 %) wholly above or below the target. m is
+   the placement margin (default half the verification margin).
 5. The calibrated set with its uncertainty: the seed sd (white noise), the posterior sd of the
    angle there, and each factor's range along the target contour inside the box.
 
@@ -113,6 +119,10 @@ def log_within(post: Posterior, target: float, margin: float) -> np.ndarray:
 
 # --- the chance that the budget left ends verified and within the placement margin ---------------
 
+# the cheapest split may stop the search short of `probability`, never below this share of it
+# unless no further search can raise the chance at all (tuning set, sd 2, +-2 deg, 10 seeds: the
+# cheapest split alone stopped at S ~ 0.75, 42 runs, 0.8 of the sets within +-1 deg)
+BALANCED_FLOOR = 0.95
 NOISE_QUANTILES = (0.1, 0.3, 0.5, 0.7, 0.9)  # the seed variance's posterior, averaged over these
 _LEGENDRE = np.polynomial.legendre.leggauss(16)
 
@@ -144,6 +154,21 @@ def success_probability(offset: float, sd: float, noise_sd: float, runs: int, pl
     u = np.clip(low + (high - low) * (nodes + 1.0) / 2.0, 1e-300, 1.0 - 1e-16)
     bias = offset + sd * stats.norm.ppf(u)
     return float(0.5 * (high - low) * np.sum(weights * tost_pass_probability(bias, runs, noise_sd, margin, alpha)))
+
+
+def expected_verification_runs(offset: float, sd: float, noise_sd: float, margin: float, alpha: float, first: int,
+                               most: int) -> float:
+    """About how many runs the sequential TOST takes at a set whose true difference from the target
+    is f - target ~ N(offset, sd^2): what it needs at 80 % power (`equivalence_runs_needed`) at
+    the expected |difference| E|f - T| = sd sqrt(2/pi) exp(-offset^2 / 2 sd^2) + offset (1 - 2 Phi(-offset/sd)),
+    within first..most (a set off by the margin or more runs to `most`)."""
+    from demcal.doe import equivalence_runs_needed
+
+    sd = max(float(sd), 1e-12)
+    bias = sd * math.sqrt(2.0 / math.pi) * math.exp(-0.5 * (offset / sd) ** 2) + abs(offset) * (
+        1.0 - 2.0 * float(stats.norm.cdf(-abs(offset) / sd)))
+    needed = equivalence_runs_needed(noise_sd, margin, bias=max(bias, 1e-9), alpha=alpha) if noise_sd > 0 else first
+    return float(min(most, max(first, needed)))
 
 
 class Model:
@@ -362,6 +387,8 @@ class Strategy(_Strategy):
                                "length_scales": dict(zip(names, model.length_scales.tolist())),
                                "success_probability": outlook["now"], "success_after_search": outlook["later"],
                                "search_runs_planned": outlook["more"], "verification_runs": outlook["runs"],
+                               "runs_per_verified_now": outlook["cost_now"],
+                               "runs_per_verified_after_search": outlook["cost_later"],
                                "noise_sd_nodes_deg": outlook["noise_sd"]})
             on_slice = len(y) - initial_count
             measured = self._replicates(X, y)[1] >= MIN_REPLICATE_DF or opt.batch == 1 and on_slice >= 2 * MIN_SEQUENTIAL
@@ -379,13 +406,15 @@ class Strategy(_Strategy):
             if reach is not None:
                 stop_kind, stop_reason = "unreachable", reach
                 break
-            if ready and outlook["more"] == 0 and outlook["now"] >= 1e-3:
+            if ready and outlook["more"] == 0 and (outlook["now"] >= BALANCED_FLOOR * opt.probability
+                                                   or outlook["now"] >= outlook["later"]):
                 stop_kind = "balanced"
-                stop_reason = (f"more search would cost the verification more than it gains: P(|angle - {target:g}| "
-                               f"< {margin:g} deg and the verification passes) = {outlook['now']:.3f} with all "
-                               f"{outlook['runs']} runs left for the verification, at most {outlook['later']:.3f} "
-                               f"after another batch of search (at the measured seed sd {noise_sd:.3g} deg), "
-                               f"after {self._used} runs")
+                stop_reason = (f"more search would cost more runs than it saves: P(|angle - {target:g}| < {margin:g} deg "
+                               f"and the verification passes) = {outlook['now']:.3f} now (at most {outlook['later']:.3f} "
+                               f"after more search, at the measured seed sd {noise_sd:.3g} deg), so one verified "
+                               f"calibration costs about {outlook['cost_now']:.0f} runs (runs so far + the "
+                               f"verification's ~{outlook['expected_verification_runs']:.0f}, over that chance) now, "
+                               f"at least {outlook['cost_later']:.0f} after more search; after {self._used} runs")
                 break
             room = left - reserve
             if room <= 0:
@@ -527,7 +556,11 @@ class Strategy(_Strategy):
         df = max(model.residual_df, float(self._replicates(X, y)[1]))
         if df < 1.0:
             return [model.noise_var]
-        return [model.noise_var * df / float(stats.chi2.ppf(1.0 - p, df)) for p in NOISE_QUANTILES]
+        # the maximum-likelihood white noise divides the residual sum of squares by about n, an
+        # unbiased one by n - tr(H) (the REML correction; measured on the tuning set at sd 2:
+        # the ML seed sd had a median of 1.4 deg, the stop rule sure of sets 1-1.5 deg off)
+        unbiased = model.noise_var * len(model.y) / max(model.residual_df, 1.0)
+        return [unbiased * df / float(stats.chi2.ppf(1.0 - p, df)) for p in NOISE_QUANTILES]
 
     def _verification_cap(self) -> int:
         """The most runs the verification may take (beside the strategy's budget)."""
@@ -558,9 +591,11 @@ class Strategy(_Strategy):
           j    = E[1{|f - T| < m} P_pass(f - T; n = left - j)],  f ~ N(T, s_j^2), 1/s_j^2 = 1/s^2 + j/tau^2
 
         (after more search the candidate is re-chosen on the target with the smaller sd that j
-        more runs there would give), each averaged over the seed-noise nodes. The search goes on
-        while some j beats stopping now: so the budget is split between search and verification
-        by the measured seed sd and the TOST's need, not by a fixed share."""
+        more runs there would give), each averaged over the seed-noise nodes. A study that ends
+        unverified is run again, so one verified calibration costs N_j / S_j runs, N_j = the runs
+        so far + j + the verification's expected runs (`expected_verification_runs`). The search
+        goes on while some j costs less than stopping now: the budget is split between search and
+        verification by the measured seed sd and the TOST's need, not by a fixed share."""
         cfg = self.cfg
         alpha = cfg.verification.alpha
         cap = self._verification_cap()
@@ -569,7 +604,9 @@ class Strategy(_Strategy):
         equivalence = cfg.verification_test == "equivalence"
         horizon = list(range(0, max(0, left - floor) + 1, max(1, batch))) or [0]
         value = np.zeros(len(horizon))
+        verifying = np.zeros(len(horizon))
         x = best["x"][None, :]
+        first = cfg.verification.runs
         for var in nodes:
             fixed = model if len(nodes) == 1 else model.with_noise(var)
             post = fixed.posterior(x)
@@ -579,13 +616,21 @@ class Strategy(_Strategy):
                 offset, spread = (mu - target, sd) if j == 0 else (0.0, 1.0 / math.sqrt(1.0 / sd**2 + j / var))
                 if equivalence:
                     value[i] += success_probability(offset, spread, tau, runs, margin, verification_margin, alpha)
+                    verifying[i] += expected_verification_runs(offset, spread, tau, verification_margin, alpha,
+                                                               min(first, runs), runs)
                 else:  # the t-test decides: the placement alone
                     value[i] += float(within(Posterior(np.array([offset]), np.array([spread])), 0.0, margin)[0])
+                    verifying[i] += min(first, runs)
         value /= len(nodes)
+        verifying /= len(nodes)
+        # a study that ends unverified is run again: the runs one verified calibration costs are
+        # N / S, N = the runs so far + j more search runs + the verification's expected runs
+        cost = (self._used + np.array(horizon) + verifying) / np.maximum(value, 1e-9)
         later = float(np.max(value[1:])) if len(value) > 1 else 0.0
-        return {"now": float(value[0]), "later": later, "more": int(horizon[int(np.argmax(value))]),
-                "runs": int(min(left, cap)), "floor": floor,
-                "noise_sd": [math.sqrt(v) for v in nodes]}
+        return {"now": float(value[0]), "later": later, "more": int(horizon[int(np.argmin(cost))]),
+                "runs": int(min(left, cap)), "floor": floor, "cost_now": float(cost[0]),
+                "cost_later": float(np.min(cost[1:])) if len(cost) > 1 else math.inf,
+                "expected_verification_runs": float(verifying[0]), "noise_sd": [math.sqrt(v) for v in nodes]}
 
     # --- the acquisition --------------------------------------------------------------------------------
 
