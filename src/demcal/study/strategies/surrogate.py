@@ -406,8 +406,9 @@ class Strategy(_Strategy):
             if reach is not None:
                 stop_kind, stop_reason = "unreachable", reach
                 break
-            if ready and outlook["more"] == 0 and (outlook["now"] >= BALANCED_FLOOR * opt.probability
-                                                   or outlook["now"] >= outlook["later"]):
+            # (with no chance at all, now or later, the search goes on to the budget, which says what it would take)
+            if ready and outlook["more"] == 0 and outlook["now"] >= 1e-3 and (
+                    outlook["now"] >= BALANCED_FLOOR * opt.probability or outlook["now"] >= outlook["later"]):
                 stop_kind = "balanced"
                 stop_reason = (f"more search would cost more runs than it saves: P(|angle - {target:g}| < {margin:g} deg "
                                f"and the verification passes) = {outlook['now']:.3f} now (at most {outlook['later']:.3f} "
