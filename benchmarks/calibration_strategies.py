@@ -173,8 +173,8 @@ def one_study(job: tuple[str, str, float, int, float | None, int]) -> dict:
     error = truth - TARGET
     verified = bool(result.verified)
     values = result.verification["values_deg"]
-    out.update({"runs": runs, "calibrated_error_deg": error, "accurate": abs(error) <= tolerance,
-                "verified": verified, "false_verified": verified and abs(error) > margin,
+    out.update({"runs": runs, "calibrated_error_deg": float(error), "accurate": bool(abs(error) <= tolerance),
+                "verified": verified, "false_verified": bool(verified and abs(error) > margin),
                 "verification_n": len(values), "wall_s": time.perf_counter() - started,
                 "significant": list(result.significant)})
     if strategy == "paper":
