@@ -5,13 +5,13 @@ from pathlib import Path
 
 import pytest
 
+from demcal.dem.materials import Material, rayleigh_time_step
 from demcal.errors import DemcalError
 from demcal.rigs.repose_config import (
     INTERACTION_PARAMETERS,
     ReposeConfig,
     load_repose_config,
     parse_override_pairs,
-    rayleigh_time_step,
 )
 
 REPO = Path(__file__).resolve().parents[2]
@@ -128,20 +128,19 @@ def test_unknown_toml_key_and_bad_syntax(tmp_path):
     assert err.value.field == "config"
 
 
-def test_presets_load_from_package_and_examples_match():
+def test_presets_load_from_package_and_examples_point_at_them():
     for name in ("repose-quick", "repose-tiny", "repose-paper"):
         from_pkg = load_repose_config(name)
         example = REPO / "examples" / f"{name}.toml"
-        if example.exists():
-            assert load_repose_config(example) == from_pkg
-            pkg_text = (REPO / "src/demcal/data/rigs" / f"{name}.toml").read_text()
-            assert example.read_text() == pkg_text
+        # one source: an example is a link to the package data, not a copy
+        assert example.is_symlink() and example.resolve() == (REPO / "src/demcal/data/rigs" / f"{name}.toml").resolve()
+        assert load_repose_config(example) == from_pkg
 
 
 def test_rayleigh_step_matches_hand_value():
     # pi R sqrt(rho/G) / (0.1631 nu + 0.8766) for R 0.25 mm, tea (Table 2)
     expected = math.pi * 0.25e-3 * math.sqrt(851.4 / 3.3e6) / (0.1631 * 0.4 + 0.8766)
-    assert rayleigh_time_step(0.25e-3, 851.4, 3.3e6, 0.4) == pytest.approx(expected)
+    assert rayleigh_time_step(Material("tea", 851.4, 3.3e6, 0.4), 0.25e-3) == pytest.approx(expected)
     assert expected == pytest.approx(1.34e-5, rel=0.01)
 
 

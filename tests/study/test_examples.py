@@ -13,9 +13,11 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_default_study_is_the_examples_file():
+    # one source: examples/tea-quick.toml is a link to the package data, not a copy
     packaged = default_study_path()
     assert packaged.is_file()
-    assert packaged.read_text() == (ROOT / "examples" / "tea-quick.toml").read_text()
+    example = ROOT / "examples" / "tea-quick.toml"
+    assert example.is_symlink() and example.resolve() == packaged.resolve()
 
 
 TABLE2 = {"tea_tea_restitution": (0.01, 0.09), "tea_tea_static_friction": (0.8, 1.0),

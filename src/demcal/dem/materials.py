@@ -8,6 +8,7 @@ below turn them into the effective quantities of the Hertz-Mindlin (no slip) mod
 
 from __future__ import annotations
 
+import enum
 import math
 from dataclasses import dataclass
 
@@ -73,6 +74,61 @@ class Interaction:
             if not math.isfinite(v) or v < 0.0:
                 raise DemcalError(f"must be >= 0, got {v!r}; set a non-negative coefficient",
                                   field=f"interaction.{key}")
+
+
+class ContactProperty(str, enum.Enum):
+    """The three contact parameters of a material pair, in EDEM's (and the paper's Table 2) order."""
+
+    RESTITUTION = "restitution"
+    STATIC_FRICTION = "static_friction"
+    ROLLING_FRICTION = "rolling_friction"
+
+
+# The names of the contact properties, in Table 2 order (restitution, static, rolling friction).
+CONTACT_PROPERTIES: tuple[str, ...] = tuple(p.value for p in ContactProperty)
+
+
+def contact_parameter_name(first: str, second: str, prop: str | ContactProperty) -> str:
+    """The one spelling of a pair's contact parameter: ``{first}_{second}_{property}``
+    (``tea_pvc_static_friction``; the particle material first)."""
+    return f"{first}_{second}_{ContactProperty(prop).value}"
+
+
+def pair_parameter_names(particle: str, others: list[str] | tuple[str, ...]) -> list[str]:
+    """``{particle}_{other}_{property}`` for every other material and property, in Table 2 order."""
+    return [contact_parameter_name(particle, other, prop) for other in others for prop in CONTACT_PROPERTIES]
+
+
+def split_contact_parameter(name: str) -> tuple[str, str, str] | None:
+    """``tea_pvc_static_friction`` -> ("tea", "pvc", "static_friction"); None if no property ends it.
+    Material names may hold '_' themselves: the split is only unique when the pair is known
+    (``materials`` of the caller); here the first '_' separates the two names."""
+    for prop in CONTACT_PROPERTIES:
+        if name.endswith("_" + prop):
+            pair = name[: -len(prop) - 1]
+            first, sep, second = pair.partition("_")
+            if sep and first and second:
+                return first, second, prop
+    return None
+
+
+# Plastics are written in capitals (PVC, ABS, ...).
+_PLASTICS = {"pvc", "abs", "pe", "pp", "pet", "ptfe", "pmma"}
+
+
+def contact_parameter_title(name: str) -> str:
+    """``tea_pvc_static_friction`` -> "tea-PVC static friction coefficient" (short names in capitals)."""
+    parts = split_contact_parameter(name)
+    if parts is None:
+        return name
+    first, second, prop = parts
+    shown = [m.upper() if m in _PLASTICS else m for m in (first, second)]
+    return f"{shown[0]}-{shown[1]} {prop.replace('_', ' ')} coefficient"
+
+
+# The seed paper's six factors X1..X6 (Table 2 order): tea-tea, then tea-PVC.
+PAPER_FACTOR_NAMES: tuple[str, ...] = tuple(pair_parameter_names("tea", ("tea", "pvc")))
+PAPER_CODES: dict[str, str] = {name: f"X{k + 1}" for k, name in enumerate(PAPER_FACTOR_NAMES)}
 
 
 @dataclass(frozen=True)

@@ -16,6 +16,7 @@ facets (inside a finely faceted cylinder the centre can project into both) count
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -40,11 +41,17 @@ class WallMesh:
     name: str
     vertices: np.ndarray
     faces: np.ndarray
-    material: str
+    material: str = ""  # "" until ModelBuilder.add_wall names it
 
     @property
     def n_faces(self) -> int:
         return int(self.faces.shape[0])
+
+    def face_normals(self) -> np.ndarray:
+        """Unit normal of each face (right-hand rule over its vertex order)."""
+        v = self.vertices[self.faces]
+        n = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
+        return n / np.linalg.norm(n, axis=1, keepdims=True)
 
 
 def as_wall_mesh(name: str, vertices, faces, material: str) -> WallMesh:
@@ -102,9 +109,29 @@ def plate_mesh(name: str, lower_xy, upper_xy, z: float, material: str, divisions
     return as_wall_mesh(name, verts, np.array(faces), material)
 
 
+def square_plate_mesh(size: float, z: float = 0.0, divisions: int = 4, name: str = "plate",
+                      material: str = "") -> WallMesh:
+    """Square plate of side ``size`` centred on the z axis at height z, normals +z."""
+    return plate_mesh(name, (-size / 2, -size / 2), (size / 2, size / 2), z, material, divisions)
+
+
+def _ring_faces(segments: int, rings: int, inward: bool) -> np.ndarray:
+    """Two triangles per quad between consecutive rings of ``segments`` vertices (closed round)."""
+    faces = []
+    for r in range(rings):
+        lo, hi = r * segments, (r + 1) * segments
+        for i in range(segments):
+            j = (i + 1) % segments  # closes the ring
+            if inward:  # counter-clockwise seen from the axis -> normals towards the axis
+                faces += [(lo + i, hi + i, lo + j), (lo + j, hi + i, hi + j)]
+            else:
+                faces += [(lo + i, lo + j, hi + j), (lo + i, hi + j, hi + i)]
+    return np.asarray(faces, dtype=np.int64)
+
+
 def cylinder_shell_mesh(name: str, radius: float, height: float, material: str, centre_xy=(0.0, 0.0),
                         z_bottom: float = 0.0, segments: int = 64, rings: int = 1) -> WallMesh:
-    """An open cylindrical shell (no lids) of the given radius and height, axis +z."""
+    """An open cylindrical shell (no lids) with its vertices on ``radius``, axis +z."""
     if radius <= 0 or height <= 0:
         raise DemcalError("cylinder radius and height must be > 0; give them in metres",
                           field=f"wall[{name}].radius")
@@ -113,13 +140,40 @@ def cylinder_shell_mesh(name: str, radius: float, height: float, material: str, 
     zs = np.linspace(z_bottom, z_bottom + height, rg + 1)
     verts = np.array([(centre_xy[0] + radius * np.cos(a), centre_xy[1] + radius * np.sin(a), z)
                       for z in zs for a in ang])
-    faces = []
-    for r in range(rg):
-        for s in range(seg):
-            a, b = r * seg + s, r * seg + (s + 1) % seg
-            c, d = a + seg, b + seg
-            faces += [(a, b, d), (a, d, c)]
-    return as_wall_mesh(name, verts, np.array(faces), material)
+    return as_wall_mesh(name, verts, _ring_faces(seg, rg, inward=False), material)
+
+
+def corner_excess(inner_radius: float, segments: int) -> float:
+    """How far the facet corners of a polygonal tube lie outside its inner radius, m.
+
+    # polygon with apothem a: circumradius = a / cos(pi/n)
+    """
+    return inner_radius * (1.0 / math.cos(math.pi / segments) - 1.0)
+
+
+def auto_height_segments(inner_radius: float, height: float, segments: int, max_aspect: float = 4.0) -> int:
+    """Rings along the height so facets are at most ``max_aspect`` times taller than wide."""
+    facet_width = 2.0 * inner_radius * math.tan(math.pi / segments)
+    return max(1, math.ceil(height / (max_aspect * facet_width)))
+
+
+def cylinder_mesh(inner_radius: float, height: float, segments: int = 128, height_segments: int = 0,
+                  z_bottom: float = 0.0, name: str = "cylinder", material: str = "") -> WallMesh:
+    """Open polygonal tube around the z axis whose flat facets sit at ``inner_radius`` (apothem),
+    so nothing inside gets closer to the axis-normal wall than the inner radius; normals inward.
+
+    At the facet corners the wall lies ``corner_excess`` further out: 0.015 mm for 128 segments
+    at R = 50 mm (6 % of a 0.25 mm sphere). Vertices are offset by half a segment so a facet
+    centre lies on the +X axis; ``height_segments`` 0 chooses facets at most ~4x taller than wide.
+    """
+    if height_segments <= 0:
+        height_segments = auto_height_segments(inner_radius, height, segments)
+    circum = inner_radius / math.cos(math.pi / segments)
+    angles = (np.arange(segments) + 0.5) * (2.0 * math.pi / segments)
+    ring = np.stack([circum * np.cos(angles), circum * np.sin(angles)], axis=1)
+    zs = z_bottom + np.linspace(0.0, height, height_segments + 1)
+    vertices = np.concatenate([np.column_stack([ring, np.full(segments, z)]) for z in zs], axis=0)
+    return WallMesh(name, vertices.astype(np.float64), _ring_faces(segments, height_segments, inward=True), material)
 
 
 def box_mesh(name: str, lower, upper, material: str, open_top: bool = True) -> WallMesh:

@@ -13,6 +13,8 @@ from pathlib import Path
 from typing import Optional
 
 import typer
+
+from demcal.dem.materials import PAPER_CODES
 from rich.console import Console
 from rich import box
 from rich.table import Table as RichTable
@@ -75,8 +77,7 @@ def _echo_json(data) -> None:
 
 
 # the paper's factor codes (Table 2) and the parameter names the study uses
-PAPER_NAMES = {"X1": "tea_tea_restitution", "X2": "tea_tea_static_friction", "X3": "tea_tea_rolling_friction",
-               "X4": "tea_pvc_restitution", "X5": "tea_pvc_static_friction", "X6": "tea_pvc_rolling_friction"}
+PAPER_NAMES = {code: name for name, code in PAPER_CODES.items()}
 
 
 def _factors(text: str, paper: bool = False):

@@ -7,19 +7,13 @@ import math
 from pathlib import Path
 from typing import Any
 
+from demcal.dem.materials import PAPER_FACTOR_NAMES, contact_parameter_title
 from demcal.errors import DemcalError
 from demcal.report import figures
 from demcal.report.exports import ParameterSet, to_liggghts, write_exports
 
-# Human names of the paper's parameters (Table 2).
-PARAMETER_TITLES = {
-    "tea_tea_restitution": "tea-tea restitution coefficient",
-    "tea_tea_static_friction": "tea-tea static friction coefficient",
-    "tea_tea_rolling_friction": "tea-tea rolling friction coefficient",
-    "tea_pvc_restitution": "tea-PVC restitution coefficient",
-    "tea_pvc_static_friction": "tea-PVC static friction coefficient",
-    "tea_pvc_rolling_friction": "tea-PVC rolling friction coefficient",
-}
+# Human names of the paper's parameters (Table 2); other pairs get theirs from contact_parameter_title.
+PARAMETER_TITLES = {name: contact_parameter_title(name) for name in PAPER_FACTOR_NAMES}
 
 
 def _fmt(value: Any, digits: int = 4) -> str:

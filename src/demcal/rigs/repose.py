@@ -29,14 +29,15 @@ from typing import Any, Callable
 
 import numpy as np
 
+from demcal.dem.materials import Material, rayleigh_time_step
 from demcal.errors import DemcalError
 from demcal.rigs.factory import FactoryRegion, ParticleFactory, Species, species_from_arrays, sphere_species
-from demcal.rigs.geometry import WallMesh, cylinder_mesh, plate_mesh
+from demcal.dem.walls import WallMesh, cylinder_mesh
+from demcal.dem.walls import square_plate_mesh as plate_mesh
 from demcal.rigs.repose_config import (
     INTERACTION_PARAMETERS,
     ReposeConfig,
     load_repose_config,
-    rayleigh_time_step,
     repose_config_from_dict,
 )
 
@@ -218,7 +219,8 @@ def default_time_step(cfg: ReposeConfig, species: list[Species]) -> float:
     for sp in species:
         radii = sp.radii if sp.radius_sampler is None else sp.radius_sampler(np.random.default_rng(0), 1000)
         # Rayleigh time step of the stream's smallest sphere at its own density
-        steps.append(rayleigh_time_step(float(np.min(radii)), sp.density, tea.shear_modulus, tea.poisson_ratio))
+        steps.append(rayleigh_time_step(Material(tea.name, sp.density, tea.shear_modulus, tea.poisson_ratio),
+                                        float(np.min(radii))))
     return cfg.solver.rayleigh_fraction * min(steps)
 
 

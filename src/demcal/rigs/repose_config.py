@@ -24,17 +24,22 @@ from typing import Any, Literal, Mapping
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from demcal.dem.materials import pair_parameter_names
 from demcal.errors import DemcalError, read_text, warn
 
+
+
+def interaction_parameters(particle: str = "tea", wall: str = "pvc") -> dict[str, str]:
+    """The six contact parameters named after the config's materials -> their dotted config path:
+    ``{particle}_{particle}_*`` -> ``interactions.tea_tea_*``, ``{particle}_{wall}_*`` ->
+    ``interactions.tea_pvc_*`` (the sections ``tea`` / ``pvc`` are the particle and wall roles)."""
+    slots = pair_parameter_names("tea", ("tea", "pvc"))
+    names = pair_parameter_names(particle, (particle, wall))
+    return {name: f"interactions.{slot}" for name, slot in zip(names, slots)}
+
+
 # The six parameter names of the contract (paper Table 2 / X1..X6) -> dotted config path.
-INTERACTION_PARAMETERS: dict[str, str] = {
-    "tea_tea_restitution": "interactions.tea_tea_restitution",  # X1
-    "tea_tea_static_friction": "interactions.tea_tea_static_friction",  # X2
-    "tea_tea_rolling_friction": "interactions.tea_tea_rolling_friction",  # X3
-    "tea_pvc_restitution": "interactions.tea_pvc_restitution",  # X4
-    "tea_pvc_static_friction": "interactions.tea_pvc_static_friction",  # X5
-    "tea_pvc_rolling_friction": "interactions.tea_pvc_rolling_friction",  # X6
-}
+INTERACTION_PARAMETERS: dict[str, str] = interaction_parameters()
 
 BUILTIN_PRESETS = ("repose-paper", "repose-quick", "repose-tiny")
 # Spheres one repose run may hold (the paper: ~1e6); beyond this no single GPU's memory suffices.
@@ -517,15 +522,28 @@ def parse_override_pairs(pairs: list[str] | None) -> dict[str, Any]:
     return out
 
 
+def _material_parameters(data: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, str]:
+    """The contact-parameter names of this config (its material names, overrides of them included)."""
+    materials = data.get("materials", {}) if isinstance(data.get("materials"), dict) else {}
+
+    def name(role: str, default: str) -> str:
+        value = overrides.get(f"materials.{role}.name", (materials.get(role) or {}).get("name", default))
+        return value if isinstance(value, str) else default
+
+    return {**INTERACTION_PARAMETERS, **interaction_parameters(name("tea", "tea"), name("pvc", "pvc"))}
+
+
 def _apply_overrides(data: dict[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
     valid = set(valid_override_names())
+    parameters = _material_parameters(data, overrides)
     for key, value in overrides.items():
-        path = INTERACTION_PARAMETERS.get(key, key)
+        path = parameters.get(key, key)
         parts = path.split(".")
         # List entries (templates) are addressed by index: particles.templates.0.mass_rate
         if path not in valid and not _is_list_path(parts):
+            own = sorted(set(parameters) - set(INTERACTION_PARAMETERS))
             raise DemcalError(
-                f"unknown override {key!r}; valid names: " + ", ".join(valid_override_names()),
+                f"unknown override {key!r}; valid names: " + ", ".join(own + valid_override_names()),
                 field=key,
             )
         node: Any = data
@@ -654,10 +672,3 @@ def _has_a_value(node: Any) -> bool:
         return len(node) > 0
     return True
 
-
-def rayleigh_time_step(radius: float, density: float, shear_modulus: float, poisson_ratio: float) -> float:
-    """Rayleigh critical time step of one sphere, s.
-
-    # Rayleigh time step (Li et al. 2005; EDEM): T_R = pi R sqrt(rho/G) / (0.1631 nu + 0.8766)
-    """
-    return math.pi * radius * math.sqrt(density / shear_modulus) / (0.1631 * poisson_ratio + 0.8766)

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from demcal.rigs.geometry import auto_height_segments, corner_excess, cylinder_mesh, plate_mesh
+from demcal.dem.walls import auto_height_segments, corner_excess, cylinder_mesh
+from demcal.dem.walls import square_plate_mesh as plate_mesh
 
 
 def test_cylinder_facets_sit_at_inner_radius_and_ring_is_closed():
