@@ -22,10 +22,16 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, Literal, Mapping
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import Field, ValidationError, model_validator
 
 from demcal.dem.materials import pair_parameter_names
 from demcal.errors import DemcalError, read_text, warn
+from demcal.rigs.config_io import MATERIAL_NAME_PATTERN, MaterialConfig  # noqa: F401 -- re-exported
+from demcal.rigs.config_io import ConfigSection as _Section
+from demcal.rigs.config_io import FieldError as _FieldError
+from demcal.rigs.config_io import bounded as _limit
+from demcal.rigs.config_io import deep_merge, dotted_paths, has_a_value, validation_error
+from demcal.rigs.config_io import parse_override_pairs, parse_override_value  # noqa: F401 -- re-exported
 
 
 
@@ -46,24 +52,10 @@ BUILTIN_PRESETS = ("repose-paper", "repose-quick", "repose-tiny")
 MAX_SPHERES = 5e7
 
 
-class _Section(BaseModel):
-    # allow_inf_nan=False: `gt=0` alone lets inf through (an inf density ran a whole study before failing).
-    model_config = ConfigDict(extra="forbid", validate_assignment=True, allow_inf_nan=False)
-
-
-def _limit(default: Any = ..., *, why: str, **bounds: Any) -> Any:
-    """A Field with bounds and the reason for them; the reason is part of the error message."""
-    return Field(default, json_schema_extra={"why": why}, **bounds)
-
-
 # Reasons shared by several bounds.
 _SIM_TIME = "simulated seconds; a repose test settles, lifts and rests in a few"
 _LAB_LENGTH = "a lab repose rig is centimetres to decimetres"
-_DENSITY = "kg/m^3; osmium, the densest element, has 22 590"
-_MODULUS = "Pa; diamond, the stiffest solid, has a shear modulus of ~0.5e12"
 _RATE = "kg/s; the paper feeds 55 g at 0.055 kg/s"
-# Material names reach the engine, pictures and exports (LIGGGHTS scripts): a name, not free text.
-MATERIAL_NAME_PATTERN = r"^[A-Za-z][A-Za-z0-9_-]*$"
 
 
 class RigConfig(_Section):
@@ -91,16 +83,6 @@ class RigConfig(_Section):
     @property
     def cylinder_height(self) -> float:
         return self.cylinder_height_mm * 1e-3
-
-
-class MaterialConfig(_Section):
-    """Intrinsic material parameters (paper Table 2)."""
-
-    name: str = _limit(pattern=MATERIAL_NAME_PATTERN, max_length=64,
-                       why="a letter, then letters, digits, '_' or '-' (it names the material in the exports)")
-    density: float = _limit(gt=0, le=22590.0, description="kg/m^3", why=_DENSITY)
-    shear_modulus: float = _limit(gt=0, le=1e12, description="Pa", why=_MODULUS)
-    poisson_ratio: float = Field(gt=-1.0, lt=0.5)
 
 
 def _tea() -> MaterialConfig:
@@ -399,127 +381,9 @@ class ReposeConfig(_Section):
         return self.model_dump(mode="json", exclude_none=True)
 
 
-class _FieldError(ValueError):
-    """A cross-field check failure that knows which field to blame."""
-
-    def __init__(self, field: str, message: str):
-        self.field = field
-        super().__init__(message)
-
-
-# --------------------------------------------------------------------------------------
-# Loading, overrides, error translation
-
-
-def _validation_to_demcal(exc: ValidationError) -> DemcalError:
-    err = exc.errors()[0]
-    loc = ".".join(str(part) for part in err.get("loc", ()))
-    ctx_exc = (err.get("ctx") or {}).get("error")
-    if isinstance(ctx_exc, _FieldError):
-        return DemcalError(str(ctx_exc), field=ctx_exc.field)
-    msg = err.get("msg", "invalid value")
-    if msg.startswith("Value error, "):
-        msg = msg[len("Value error, ") :]
-    kind = err.get("type", "")
-    ctx = err.get("ctx") or {}
-    why = _bound_reason(err.get("loc", ())) if kind in _BOUND_ERRORS else None
-    if kind == "finite_number":
-        msg = "must be a finite number (not inf or nan)"
-    elif kind in _BOUND_WORDS and kind in ctx_keys(ctx):
-        msg = f"must be {_BOUND_WORDS[kind]} {ctx[_BOUND_KEYS[kind]]:g}"
-    elif kind in ("string_pattern_mismatch", "string_too_long") and why:
-        msg = f"must be {why}"
-    if kind == "missing":
-        msg = "is required but missing; add it to the config"
-    elif kind == "extra_forbidden":
-        msg = "is not a known setting; check the spelling (see docs/repose.md for the keys)"
-    elif "input" in err and kind not in ("model_type",):
-        msg = f"{msg}, got {err['input']!r}"
-    if why and kind in ("less_than", "less_than_equal"):  # an upper bound says why it is there
-        msg = f"{msg} ({why})"
-    return DemcalError(msg, field=loc or None)
-
-
-_BOUND_ERRORS = {"less_than", "less_than_equal", "string_pattern_mismatch", "string_too_long"}
-_BOUND_WORDS = {"greater_than": ">", "greater_than_equal": ">=", "less_than": "<", "less_than_equal": "<="}
-_BOUND_KEYS = {"greater_than": "gt", "greater_than_equal": "ge", "less_than": "lt", "less_than_equal": "le"}
-
-
-def ctx_keys(ctx: Mapping[str, Any]) -> set[str]:
-    """The error kinds whose bound is present in a pydantic error context."""
-    return {kind for kind, key in _BOUND_KEYS.items() if key in ctx}
-
-
-def _bound_reason(loc) -> str | None:
-    """The ``why`` of the field at ``loc`` (a path of names and list indices) in ReposeConfig."""
-    model: Any = ReposeConfig
-    info = None
-    for part in loc:
-        if isinstance(part, int) or (isinstance(part, str) and part.isdigit()):
-            continue  # a list index: stay on the list's item model
-        fields = getattr(model, "model_fields", None)
-        if not fields or part not in fields:
-            return None
-        info = fields[part]
-        model = _item_model(info.annotation)
-    extra = getattr(info, "json_schema_extra", None)
-    return extra.get("why") if isinstance(extra, dict) else None
-
-
-def _item_model(annotation: Any) -> Any:
-    """The pydantic model inside ``X``, ``list[X]`` or ``X | None`` (else the annotation)."""
-    import typing
-
-    for arg in typing.get_args(annotation) or (annotation,):
-        if isinstance(arg, type) and issubclass(arg, BaseModel):
-            return arg
-        inner = _item_model(arg) if typing.get_args(arg) else None
-        if inner is not None and isinstance(inner, type) and issubclass(inner, BaseModel):
-            return inner
-    return annotation
-
-
 def valid_override_names(base: Mapping[str, Any] | None = None) -> list[str]:
     """All names accepted as override keys: the six parameters and every dotted leaf path."""
-    data = ReposeConfig().model_dump(mode="python") if base is None else dict(base)
-    paths: list[str] = []
-
-    def walk(prefix: str, node: Any) -> None:
-        if isinstance(node, dict):
-            for key, value in node.items():
-                walk(f"{prefix}.{key}" if prefix else key, value)
-        else:
-            paths.append(prefix)
-
-    walk("", data)
-    # Every field of a section, including ones whose default is None.
-    extra = [
-        f"{section}.{field}"
-        for section, model in ReposeConfig.model_fields.items()
-        if hasattr(model.annotation, "model_fields")
-        for field, info in model.annotation.model_fields.items()  # type: ignore[union-attr]
-        if not hasattr(info.annotation, "model_fields")
-    ]
-    return sorted(set(INTERACTION_PARAMETERS)) + sorted(set(paths) | set(extra))
-
-
-def parse_override_value(text: str) -> Any:
-    """A ``--set`` value: TOML syntax (numbers, true/false, "strings", [lists]); else a bare string."""
-    try:
-        return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
-        return text
-
-
-def parse_override_pairs(pairs: list[str] | None) -> dict[str, Any]:
-    """``["a.b=1", "tea_tea_static_friction=0.9"]`` -> dict; a pair without '=' is an error."""
-    out: dict[str, Any] = {}
-    for pair in pairs or []:
-        key, sep, value = pair.partition("=")
-        if not sep or not key.strip():
-            raise DemcalError(f"expected KEY=VALUE, got {pair!r}", field="--set")
-        out[key.strip()] = parse_override_value(value.strip())
-    return out
+    return sorted(set(INTERACTION_PARAMETERS)) + dotted_paths(ReposeConfig, base)
 
 
 def _material_parameters(data: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, str]:
@@ -598,16 +462,6 @@ def _resolve_path(path: str | Path) -> Path:
     )
 
 
-def deep_merge(base: dict[str, Any], top: Mapping[str, Any]) -> dict[str, Any]:
-    """``top``'s keys over ``base``'s, tables merged recursively (``base`` is updated in place)."""
-    for key, value in top.items():
-        if isinstance(value, Mapping) and isinstance(base.get(key), dict):
-            base[key] = deep_merge(base[key], value)
-        else:
-            base[key] = value
-    return base
-
-
 def repose_config_from_dict(data: Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -> ReposeConfig:
     """Validate a nested dict (TOML shape) + overrides into a ReposeConfig, or raise DemcalError."""
     import copy
@@ -618,7 +472,7 @@ def repose_config_from_dict(data: Mapping[str, Any], overrides: Mapping[str, Any
     try:
         config = ReposeConfig.model_validate(merged)
     except ValidationError as exc:
-        raise _validation_to_demcal(exc) from None
+        raise validation_error(exc, ReposeConfig) from None
     _warn_unused_overrides(config, overrides or {})
     return config
 
@@ -655,20 +509,10 @@ def load_repose_config(
             data = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
             raise DemcalError(f"not valid TOML ({exc}); fix the syntax", field=str(path)) from None
-        if not _has_a_value(data):
+        if not has_a_value(data):
             raise DemcalError(
                 f"{str(path)!r} sets no keys. An empty file is not a quick default: it would mean the paper's full "
                 "scale (55 g of 0.25 mm spheres, ~10^6 spheres, days on a CPU). Start from a preset "
                 f"({', '.join(BUILTIN_PRESETS)}: `demcal repose repose-quick`) or copy one and change it",
                 field="config")
     return repose_config_from_dict(data, overrides)
-
-
-def _has_a_value(node: Any) -> bool:
-    """True if the TOML tree sets at least one key to a value (empty tables do not count)."""
-    if isinstance(node, dict):
-        return any(_has_a_value(v) for v in node.values())
-    if isinstance(node, list):
-        return len(node) > 0
-    return True
-
