@@ -691,6 +691,15 @@ class Simulation:
         self.speed_limit = max(self.speed_limit, 10.0 * v + 10.0)
         self._threshold_key = None
 
+    def set_gravity(self, gravity) -> None:
+        """Gravity (m/s^2, a 3-vector) from the next step on: a rig that tilts its bed turns
+        gravity in the bed's frame instead of rotating the walls (a tilting table)."""
+        g = tuple(float(x) for x in np.asarray(gravity, dtype=np.float64).reshape(3))
+        if not all(math.isfinite(x) for x in g):
+            raise DemcalError(f"gravity must be finite, got {g}; give a vector in m/s^2", field="gravity")
+        self.model.gravity = g
+        self._invalidate_launches()   # the step's launches carry gravity as a constant
+
     def wall_offset_of(self, name: str) -> np.ndarray:
         return self._wall_offsets_host()[self.model.wall_index(name)].copy()
 
