@@ -105,8 +105,12 @@ def test_the_repose_runner_returns_the_configured_response(monkeypatch):
     from demcal.rigs import repose
     from demcal.study.runners import repose_runner
 
-    class FakeResult:
+    class FakeResult:  # a ReposeResult's fields that the rig contract reads
         angle_deg = 31.0
+        parameters = {"tea_tea_static_friction": 0.9}
+        n_particles = n_bodies = step_count = lost_spheres = intact_bonds = broken_bonds = 0
+        wall_time_s = simulated_time_s = dt = 0.0
+        files: dict = {}
 
         def __init__(self, all_round):
             self.all_round = all_round

@@ -27,9 +27,9 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
+from demcal.dem.materials import CONTACT_PROPERTIES
 from demcal.errors import DemcalError, one_line, prepare_output_dir, write_atomic
 
-CONTACT_PROPERTIES = ("restitution", "static_friction", "rolling_friction")
 MATERIAL_PROPERTIES = ("density_kg_m3", "shear_modulus_pa", "poisson_ratio")
 # LIGGGHTS refuses a coefficient of restitution <= 0.05 (measured; see docs/report.md).
 LIGGGHTS_MIN_RESTITUTION = 0.05

@@ -137,7 +137,7 @@ def build_report(study_dir: str | Path) -> Path:
         liggghts = to_liggghts(params)
 
     wall = [r.wall_time_s for r in runs if r.wall_time_s]
-    from demcal.study.config import PAPER_CODES
+    from demcal.dem.materials import PAPER_CODES
     from demcal.study.stages import STAGES
 
     codes = {f["name"]: f.get("code") or PAPER_CODES.get(f["name"], f"X{i + 1}")

@@ -124,13 +124,17 @@ class Rig(ABC):
             return config
         return self.load_config(self.config_to_dict(config), overrides=params)
 
-    def check_response(self, response: str | None) -> str:
-        """``response`` if this rig measures it (None: the default), else a DemcalError listing them."""
+    # names a response was known by before (old study configs): alias -> response
+    response_aliases: ClassVar[dict[str, str]] = {}
+
+    def check_response(self, response: str | None, field: str = "response") -> str:
+        """``response`` (or its alias) if this rig measures it (None: the default), else a DemcalError."""
         if response is None:
             return self.default_response
+        response = self.response_aliases.get(response, response)
         if response not in self.responses:
-            raise DemcalError(f"rig {self.name!r} measures no {response!r}; use one of {', '.join(self.responses)}",
-                              field="response")
+            raise DemcalError(f"unknown response {response!r} of rig {self.name!r}; use one of "
+                              f"{', '.join(self.responses)}", field=field)
         return response
 
     def response(self, name: str, value: float) -> Response:

@@ -50,9 +50,6 @@ class ReposeRig(Rig):
         particle, wall = config.materials.tea.name, config.materials.pvc.name
         return pair_parameter_names(particle, (particle, wall))
 
-    def check_response(self, response: str | None) -> str:
-        return super().check_response(self.response_aliases.get(response, response) if response else None)
-
     def with_study(self, data: dict[str, Any], materials: Mapping[str, Mapping[str, float]], particle: str,
                    wall: str, templates: list[dict[str, Any]]) -> dict[str, Any]:
         """The study's particle material fills the ``tea`` role, its wall material the ``pvc`` role

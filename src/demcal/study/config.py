@@ -17,25 +17,14 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, field_validator, model_validator
 
+from demcal.dem.materials import CONTACT_PROPERTIES, PAPER_CODES, pair_parameter_names  # noqa: F401 -- re-exported
 from demcal.errors import DemcalError, read_text
-from demcal.rigs.repose_config import MATERIAL_NAME_PATTERN
+from demcal.rigs.config_io import MATERIAL_NAME_PATTERN
 
-# Contact parameters per material pair, as EDEM lists them (the paper's Table 2).
-CONTACT_PROPERTIES = ("restitution", "static_friction", "rolling_friction")
 # Built-in leaf templates shipped by demcal.particles.
 BUILTIN_TEMPLATES = ("single_bud", "one_bud_one_leaf", "one_bud_two_leaves")
-# The paper's factor codes (Table 2 order) for the report's tables.
-PAPER_CODES = {
-    "tea_tea_restitution": "X1",
-    "tea_tea_static_friction": "X2",
-    "tea_tea_rolling_friction": "X3",
-    "tea_pvc_restitution": "X4",
-    "tea_pvc_static_friction": "X5",
-    "tea_pvc_rolling_friction": "X6",
-}
+# The runner of the registered rigs (demcal.rigs.registry), under the name stored studies hash.
 DEFAULT_RUNNER = "demcal.study.runners:repose_runner"
-# Built-in repose presets of demcal.rigs (src/demcal/data/rigs/NAME.toml).
-RIG_PRESETS = ("repose-paper", "repose-quick", "repose-tiny")
 
 
 class _Strict(BaseModel):
@@ -198,7 +187,11 @@ class StudyConfig(_Strict):
     study: StudySection = Field(default_factory=StudySection)
     materials: dict[str, MaterialConfig] = Field(default_factory=dict)
     templates: list[TemplateConfig] = Field(default_factory=list)
+    # the virtual test: a registered rig's name ("inclined-plane"), a preset ("repose-quick"), a TOML
+    # path, or a [rig] table (kind = rig name, base = preset or file, and keys of the rig's config)
     rig: str | dict[str, Any] | None = None
+    # the rig's response the study fits (default: the rig's own, e.g. angle_xy_deg, sliding_angle_deg)
+    response: str | None = None
     target: TargetConfig
     factors: list[FactorConfig]
     screening: ScreeningConfig = Field(default_factory=ScreeningConfig)
@@ -377,7 +370,7 @@ def _from_validation_error(error: ValidationError, data: Any) -> DemcalError:
 
 def allowed_factor_names(materials: list[str], particle: str) -> list[str]:
     """Pair parameters `{a}_{b}_{property}` with a = particle material, b any material."""
-    return [f"{particle}_{other}_{prop}" for other in materials for prop in CONTACT_PROPERTIES]
+    return pair_parameter_names(particle, materials)
 
 
 # Physical limits of each contact property (what a step or an optimum may never leave).
@@ -475,16 +468,41 @@ def _check_semantics(cfg: StudyConfig) -> None:
                 f"unknown template '{template.name}'; use a built-in one ({', '.join(BUILTIN_TEMPLATES)}) or give file = 'leaf.npz'",
                 field=f"{field}.name",
             )
-    if isinstance(cfg.rig, str) and not cfg.resolve_path(cfg.rig).is_file() and cfg.rig.removesuffix(".toml") not in RIG_PRESETS:
-        raise DemcalError(f"rig config {cfg.resolve_path(cfg.rig)} does not exist; give a repose config TOML, a preset "
-                          f"({', '.join(RIG_PRESETS)}) or an inline [rig] table", field="rig")
+    _check_rig(cfg)
     _check_runner(cfg.runner)
     if cfg.runner == DEFAULT_RUNNER and cfg.rig is None:
-        raise DemcalError("missing; the repose runner needs a rig: rig = 'repose.toml' or an inline [rig] table", field="rig")
-    if cfg.runner == DEFAULT_RUNNER and "response" in cfg.runner_options:
-        from demcal.study.runners import check_repose_response
+        raise DemcalError("missing; the study needs a rig: rig = 'repose-quick' (a preset), 'inclined-plane' (a rig), "
+                          "'my-rig.toml' or an inline [rig] table", field="rig")
+    if cfg.runner == DEFAULT_RUNNER:
+        from demcal.study.context import study_rig
 
-        check_repose_response(str(cfg.runner_options["response"]))
+        rig = study_rig(cfg)[0]
+        if cfg.response is not None:
+            rig.check_response(cfg.response, field="response")
+        if "response" in cfg.runner_options:
+            rig.check_response(str(cfg.runner_options["response"]), field="runner_options.response")
+
+
+def _check_rig(cfg: StudyConfig) -> None:
+    """A rig reference names a registered rig, a preset or an existing file; a [rig] table's kind a rig."""
+    from demcal.rigs import registry
+
+    known = f"rigs: {', '.join(registry.rig_names())}; presets: {', '.join(sorted(registry.presets()))}"
+    if isinstance(cfg.rig, str):
+        if not (cfg.resolve_path(cfg.rig).is_file() or cfg.rig in registry.rig_names()
+                or registry.preset_owner(cfg.rig) is not None):
+            raise DemcalError(f"rig config {cfg.resolve_path(cfg.rig)} does not exist; give a rig's name, a preset, "
+                              f"a rig TOML or an inline [rig] table ({known})", field="rig")
+    elif isinstance(cfg.rig, dict):
+        kind, base = cfg.rig.get("kind"), cfg.rig.get("base")
+        if kind is not None and kind not in registry.rig_names():
+            raise DemcalError(f"no rig named {kind!r}; {known}", field="rig.kind")
+        if base is not None and not (cfg.resolve_path(str(base)).is_file() or registry.preset_owner(str(base))):
+            raise DemcalError(f"{base!r} is neither a file nor a preset; {known}", field="rig.base")
+        owner = registry.preset_owner(str(base)) if base is not None else None
+        if kind is not None and owner is not None and owner != kind:
+            raise DemcalError(f"preset {base!r} is a {owner!r} config, not {kind!r}; use one of {kind!r}'s presets "
+                              "or drop kind", field="rig.base")
 
 
 def _check_runner(spec: str) -> None:

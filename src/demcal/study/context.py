@@ -1,5 +1,6 @@
-"""The simulation context of a study: the runner's options, the full rig config (the study's
-materials and templates merged in, validated by the rig's own loader) and the materials."""
+"""The simulation context of a study: the runner's options, the rig (from demcal.rigs.registry) and
+its full config (the study's materials and templates merged in through the rig's contract,
+validated by the rig's own loader) and the materials."""
 
 from __future__ import annotations
 
@@ -9,6 +10,8 @@ from pathlib import Path
 from typing import Any
 
 from demcal.errors import DemcalError
+from demcal.rigs.config_io import deep_merge
+from demcal.rigs.contract import Rig
 from demcal.study.config import DEFAULT_RUNNER, StudyConfig
 
 
@@ -16,57 +19,77 @@ def simulation_context(cfg: StudyConfig) -> tuple[dict[str, Any], dict[str, Any]
     """(runner options actually passed, the context whose hash is part of every run id)."""
     options = dict(cfg.runner_options)
     if cfg.runner == DEFAULT_RUNNER:
-        options = {**options, "rig": effective_rig(cfg)}
+        rig, data = effective_rig_of(cfg)
+        options = {**options, "rig": data}
+        if rig.name != "repose":  # the repose test is the runner's default: its studies keep their run ids
+            options["rig_name"] = rig.name
+        if cfg.response is not None:
+            options["response"] = cfg.response
     context = {"runner": cfg.runner, "runner_options": options}
     return options, context
 
 
-def effective_rig(cfg: StudyConfig) -> dict[str, Any]:
-    """The repose config as a full dict: the rig's file or inline table + the study's
-    materials and templates; validated by the rig's own loader (errors name `rig.*`)."""
-    from demcal.rigs import repose_config as rc
+def study_rig(cfg: StudyConfig) -> tuple[Rig, Any]:
+    """The study's rig (the registry's) and the config reference it reads: ``rig = "NAME"`` (a
+    registered rig, its defaults), ``rig = "PRESET"`` / ``"file.toml"``, or a ``[rig]`` table
+    (``kind = "NAME"``, ``base = "PRESET or file"`` and keys over it)."""
+    from demcal.rigs import registry
 
-    def load(reference: str) -> dict[str, Any]:
-        path = cfg.resolve_path(reference)
-        return rc.load_repose_config(path if path.exists() else reference).to_toml_dict()
+    if isinstance(cfg.rig, str):
+        path = cfg.resolve_path(cfg.rig)
+        rig, reference = registry.resolve(cfg.rig)
+        return rig, (path if reference is not None and path.exists() else reference)
+    inline = dict(cfg.rig or {})
+    kind, base = inline.pop("kind", None), inline.pop("base", None)
+    if base is not None and cfg.resolve_path(base).exists():
+        base = cfg.resolve_path(base)
+    if kind is not None:
+        rig = registry.get_rig(str(kind))
+    elif base is not None:
+        rig = registry.resolve(str(base))[0] if not isinstance(base, Path) else registry.get_rig("repose")
+    else:
+        rig = registry.get_rig("repose")
+    return rig, {"base": base, "inline": inline}
 
+
+def effective_rig_of(cfg: StudyConfig) -> tuple[Rig, dict[str, Any]]:
+    """The rig and its config as a full dict: the rig's file, preset or inline table + the study's
+    materials and templates (through the rig's ``with_study``); validated by the rig's own loader
+    (errors name ``rig.*``)."""
+    rig = None
     try:
-        if isinstance(cfg.rig, str):
-            base = load(cfg.rig)
-        else:
-            inline = dict(cfg.rig or {})
-            reference = inline.pop("base", None)
+        rig, reference = study_rig(cfg)
+        if isinstance(reference, dict):
+            base, inline = reference["base"], reference["inline"]
             # an inline table on top of a preset or file: `[rig] base = "repose-quick"` + changed keys
-            base = rc.repose_config_from_dict(rc.deep_merge(copy.deepcopy(load(reference)), inline) if reference else inline).to_toml_dict()
-        merged = _merge_study_into_rig(base, cfg)
-        return rc.repose_config_from_dict(merged).to_toml_dict()
+            start = rig.config_to_dict(rig.load_config(base)) if base is not None else {}
+            data = rig.config_to_dict(rig.load_config(deep_merge(copy.deepcopy(start), inline)))
+        else:
+            data = rig.config_to_dict(rig.load_config(reference))
+        templates = [{"name": t.name, "mass_rate": t.mass_rate_kg_s,
+                      **({"file": str(cfg.resolve_path(t.file))} if t.file else {})} for t in cfg.templates]
+        merged = rig.with_study(data, resolved_materials(cfg), cfg.study.particle_material, cfg.study.wall_material,
+                                templates)
+        return rig, rig.config_to_dict(rig.load_config(merged))
     except DemcalError as exc:
+        if exc.field == "rig" and rig is None:
+            raise
         raise DemcalError(str(exc).removeprefix(f"{exc.field}: ") if exc.field else str(exc),
                           field=f"rig.{exc.field}" if exc.field else "rig") from None
     except OSError as exc:
-        raise DemcalError(f"cannot read the rig config ({exc}); give an existing repose TOML, a preset name "
+        raise DemcalError(f"cannot read the rig config ({exc}); give an existing rig TOML, a preset name "
                           "or an inline [rig] table", field="rig") from None
+
+
+def effective_rig(cfg: StudyConfig) -> dict[str, Any]:
+    """The study's rig config as a full dict (see effective_rig_of)."""
+    return effective_rig_of(cfg)[1]
 
 
 def rig_materials(rig: dict[str, Any]) -> dict[str, dict[str, float]]:
     """Intrinsic parameters as the rig config holds them (when the study gives none)."""
-    return {name: {"density_kg_m3": float(m["density"]), "shear_modulus_pa": float(m["shear_modulus"]),
-                   "poisson_ratio": float(m["poisson_ratio"])} for name, m in rig.get("materials", {}).items()}
-
-
-def _merge_study_into_rig(base: dict[str, Any], cfg: StudyConfig) -> dict[str, Any]:
-    merged = json.loads(json.dumps(base))
-    for name, material in resolved_materials(cfg).items():
-        if name in merged.get("materials", {}):
-            merged["materials"][name].update({"density": material["density_kg_m3"],
-                                              "shear_modulus": material["shear_modulus_pa"],
-                                              "poisson_ratio": material["poisson_ratio"]})
-    if cfg.templates:
-        merged.setdefault("particles", {})["kind"] = "templates"
-        merged["particles"]["templates"] = [
-            {"name": t.name, "mass_rate": t.mass_rate_kg_s, **({"file": str(cfg.resolve_path(t.file))} if t.file else {})}
-            for t in cfg.templates]
-    return merged
+    return {m["name"]: {"density_kg_m3": float(m["density"]), "shear_modulus_pa": float(m["shear_modulus"]),
+                        "poisson_ratio": float(m["poisson_ratio"])} for m in rig.get("materials", {}).values()}
 
 
 def resolved_materials(cfg: StudyConfig) -> dict[str, dict[str, float]]:

@@ -9,6 +9,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import PurePath
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -140,4 +141,6 @@ def jsonable(value: Any) -> Any:
         return jsonable(value.to_dict())
     if hasattr(value, "__dataclass_fields__"):
         return jsonable({k: getattr(value, k) for k in value.__dataclass_fields__})
+    if isinstance(value, PurePath):
+        return str(value)
     return value

@@ -1,10 +1,11 @@
 """Virtual tests a study can run, and the worker-side wrapper that runs one of them.
 
 A runner is any importable function `runner(params: dict, seed: int, out_dir, **options) -> dict`
-returning at least {"angle_deg": float}; the study names it as "module:function" (`runner` key)
-and passes `runner_options` as keyword arguments. Shipped here:
+returning at least {"angle_deg": float} (the value the study fits); the study names it as
+"module:function" (`runner` key) and passes `runner_options` as keyword arguments. Shipped here:
 
-- `repose_runner`: the virtual cylinder-lifting test of demcal.rigs.repose (the default);
+- `rig_runner` (also under its older name `repose_runner`, the default): a registered rig of
+  demcal.rigs (the study's `rig`: the repose test, the inclined plane, a user's own);
 - `planted_response`: an analytic response surface with planted effects and seeded noise, for
   testing the orchestration and for demos (it is not physics and says so in its result).
 """
@@ -25,6 +26,7 @@ from typing import Any, Callable
 import numpy as np
 
 from demcal.errors import DemcalError
+from demcal.study.records import jsonable
 
 Runner = Callable[..., dict]
 
@@ -147,27 +149,13 @@ def _execute(task: RunTask) -> tuple[bool, dict[str, Any] | None, str | None, bo
         angle = float(result["angle_deg"])
         if not np.isfinite(angle):
             raise ValueError(f"runner returned a non-finite angle_deg ({angle})")
-        result = _jsonable(result)
+        result = jsonable(result)
         ok, error, user_error = True, None, False
     except DemcalError as exc:
         ok, result, error, user_error = False, None, f"{exc}", True
     except Exception as exc:  # noqa: BLE001 -- a crashed simulation is recorded, not fatal
         ok, result, error, user_error = False, None, f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=8)}", False
     return ok, result, error, user_error
-
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, Path):
-        return str(value)
-    return value
 
 
 # --- the analytic plug-in ------------------------------------------------------------------
@@ -248,44 +236,33 @@ def planted_response(params: dict[str, float], seed: int, out_dir: str | Path | 
     return {"angle_deg": float(angle), "runner": "planted_response (analytic, not DEM)"}
 
 
-# --- the default: the virtual cylinder-lifting test ------------------------------------------
+# --- the default: a registered rig (demcal.rigs.registry) -----------------------------------------
 
 
-# what a study may calibrate against: the paper's mean of the +X and +Y angles, one of them, or
-# the mean over all azimuthal sectors (far less seed noise on small piles of large leaves)
-REPOSE_RESPONSES = ("angle_deg", "angle_x_deg", "angle_y_deg", "angle_all_round_deg")
+def rig_runner(params: dict[str, float], seed: int, out_dir: str | Path | None = None, *,
+               rig: str | dict[str, Any], rig_name: str = "repose", pictures: bool = True,
+               response: str | None = None) -> dict[str, Any]:
+    """One run of the registered rig ``rig_name`` at the design point ``params`` (contact parameters
+    by their study names) -> the record the study stores (RigResult.study_record).
 
-
-def check_repose_response(response: str) -> str:
-    if response not in REPOSE_RESPONSES:
-        raise DemcalError(f"unknown response {response!r}; use one of {', '.join(REPOSE_RESPONSES)} "
-                          "(angle_deg = mean of +X and +Y as in the paper)", field="runner_options.response")
-    return response
-
-
-def repose_runner(params: dict[str, float], seed: int, out_dir: str | Path | None = None, *,
-                  rig: str | dict[str, Any], pictures: bool = True, response: str = "angle_deg") -> dict[str, Any]:
-    """One repose test of demcal.rigs.repose at the design point `params` (contact parameters).
-
-    `rig` is the full repose config as a dict (the study merges its materials and templates into
-    the rig's file or inline table before any run; see study.effective_rig) or a path/preset name.
-    Pile pictures (PNG) written by the rig into `out_dir` are listed under "pictures".
-    `response` names the measured angle the study fits (returned as "angle_deg"; the rig's own
-    mean of +X and +Y stays under "angle_xy_deg"): the paper's "angle_deg" or "angle_all_round_deg".
+    ``rig`` is the rig's full config as a TOML dict (the study merges its materials and templates
+    into it before any run, through the rig's ``with_study``; see study.context.effective_rig) or a
+    path/preset name. ``response`` names the measured response the study fits (the rig's default when
+    None): the record carries it as ``response`` / ``response_value`` and, as the key stored records
+    and plug-in runners use, ``angle_deg``. An unmeasurable response is NaN: the run is recorded as failed.
+    Pictures (PNG) the rig wrote into ``out_dir`` are listed under "pictures".
     """
-    check_repose_response(response)
-    from demcal.rigs import repose
+    from demcal.rigs.registry import get_rig
 
-    if isinstance(rig, dict):
-        config = repose.repose_config_from_dict(rig, overrides=params)
-    else:
-        config = repose.load_repose_config(rig, overrides=params)
-    result = repose.run_repose_test(config, seed=seed, out_dir=out_dir if pictures else None)
-    out = dict(result.to_dict())
-    out["angle_xy_deg"] = out["angle_deg"]
-    value = out.get(response)
-    out["angle_deg"] = float("nan") if value is None else float(value)  # NaN: the run is recorded as failed
-    out["response"] = response
+    bench = get_rig(rig_name)
+    response = bench.check_response(response, field="runner_options.response")
+    config = bench.load_config(rig, overrides=params)
+    result = bench.run(config, None, seed, out_dir if pictures else None)
+    out = result.study_record(response)
     if out_dir is not None:
         out["pictures"] = sorted(p.name for p in Path(out_dir).glob("*.png"))
     return out
+
+
+# The name repose studies were stored under before the Rig contract (their run ids hash it): the same runner.
+repose_runner = rig_runner
