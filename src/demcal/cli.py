@@ -51,12 +51,14 @@ from demcal.measure.cli import app as _measure_app  # noqa: E402
 from demcal.measure.cli import repose_photo as _repose_photo  # noqa: E402
 from demcal.particles.cli import app as _particles_app  # noqa: E402
 from demcal.rigs.cli import repose_command as _repose_command  # noqa: E402
+from demcal.rigs.rig_cli import rig_app as _rig_app  # noqa: E402
 from demcal.study.cli import calibrate as _calibrate  # noqa: E402
 from demcal.study.cli import study_app as _study_app  # noqa: E402
 
 app.command("calibrate")(_calibrate)
 app.add_typer(_study_app, name="study")
 app.command("repose")(_repose_command)
+app.add_typer(_rig_app, name="rig")
 app.add_typer(_measure_app, name="measure")
 app.add_typer(_doe_app, name="doe")
 app.add_typer(_lab_app, name="lab")

@@ -214,6 +214,13 @@ def body_geometry(cfg: InclinedPlaneConfig) -> tuple[np.ndarray, np.ndarray, np.
     return lay_flat(np.asarray(tpl.centres)), np.asarray(tpl.radii), np.asarray(tpl.bonds), tpl.bond_parameters()
 
 
+def turned(centres: np.ndarray, angle: float) -> np.ndarray:
+    """A body's sphere centres turned by ``angle`` (rad) about the vertical through their mean."""
+    c, s = math.cos(angle), math.sin(angle)
+    mean = centres.mean(axis=0)
+    return (centres - mean) @ np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]]) + mean
+
+
 def gravity_at(angle_deg: float) -> tuple[float, float, float]:
     # gravity in the frame of a plate tilted by theta about y: g (sin theta, 0, -cos theta)
     th = math.radians(angle_deg)
@@ -271,9 +278,11 @@ def run_inclined_plane(cfg: InclinedPlaneConfig, seed: int = 0, out_dir: str | P
     model = b.finalize(device=cfg.solver.device)
     dt = cfg.solver.dt or cfg.solver.rayleigh_fraction * rayleigh_time_step(pm.to_material(), float(np.min(radii)))
     sim = Simulation(model, dt=dt, rayleigh_fraction=cfg.solver.rayleigh_fraction, seed=int(seed))
+    # placed as a hand would: each body at a random turn about the plate normal (the seed's)
+    rng = np.random.default_rng(seed)
     for k in range(count):
-        sim.insert_spheres(centres + offsets[k] + (0.0, 0.0, lift), radii, pm.name,
-                           body_ids=np.full(n_body, k), bonds=bonds, bond_params=bond_params)
+        sim.insert_spheres(turned(centres, rng.uniform(0.0, 2.0 * math.pi)) + offsets[k] + (0.0, 0.0, lift), radii,
+                           pm.name, body_ids=np.full(n_body, k), bonds=bonds, bond_params=bond_params)
 
     def body_centres() -> np.ndarray:
         return sim.positions().reshape(count, n_body, 3).mean(axis=1)
@@ -352,7 +361,12 @@ class InclinedPlaneRig(Rig):
         elif isinstance(reference, Mapping):
             data = reference
         else:
-            data = read_toml(reference, what="inclined-plane TOML")
+            from demcal.rigs.registry import preset_path
+
+            path = Path(reference)
+            if not path.exists() and str(reference).removesuffix(".toml") in self.presets:
+                path = preset_path(str(reference))
+            data = read_toml(path, what="inclined-plane TOML")
         return config_from_dict(data, overrides)
 
     def parameter_names(self, config: InclinedPlaneConfig) -> list[str]:
