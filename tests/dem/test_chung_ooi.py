@@ -9,7 +9,7 @@ import pytest
 
 from demcal.dem import Interaction, Material, ModelBuilder, Simulation
 
-from .helpers import hertz_impact, plate_builder, rigid, sphere_mass, youngs_star
+from dem_helpers import hertz_impact, plate_builder, rigid, sphere_mass, youngs_star
 
 
 def _measure_two_spheres(material: Material, radius: float, speed: float, steps_per_contact: int = 1500):

@@ -12,7 +12,7 @@ from demcal.dem import (BondParameters, Interaction, Material, ModelBuilder, Sim
                         rayleigh_time_step)
 from demcal.errors import DemcalError
 
-from .helpers import plate_builder
+from dem_helpers import plate_builder
 
 TEA = Material.from_youngs_modulus("tea", 851.4, 9.24e6, 0.4)
 PVC = Material.from_youngs_modulus("pvc", 1380.0, 3.0e9, 0.4)

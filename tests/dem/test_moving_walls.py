@@ -7,7 +7,7 @@ import pytest
 
 from demcal.dem import Interaction, Material, ModelBuilder, Simulation, cylinder_shell_mesh, plate_mesh
 
-from .helpers import plate_builder, sphere_mass, static_overlap, youngs_star
+from dem_helpers import plate_builder, sphere_mass, static_overlap, youngs_star
 
 BALL = Material("ball", 1000.0, 5e6, 0.3)
 R = 0.005

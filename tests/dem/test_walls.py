@@ -9,7 +9,7 @@ import pytest
 
 from demcal.dem import Interaction, Material, ModelBuilder, Simulation, box_mesh, plate_mesh
 
-from .helpers import youngs_star
+from dem_helpers import youngs_star
 
 MAT = Material("steel_like", 7800.0, 8e10, 0.3)
 WALL = Material("wall", 2000.0, 1e9, 0.3)

@@ -1,9 +1,6 @@
-from pathlib import Path
-
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
-EXAMPLES = ROOT / "examples"
+from doe_helpers import EXAMPLES
 
 
 @pytest.fixture(scope="session")

@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from conftest import EXAMPLES
+from doe_helpers import EXAMPLES
 
 from demcal.doe import (Factor, box_behnken, central_composite, plackett_burman, read_table,
                         steepest_ascent, table_design)

@@ -6,7 +6,7 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import EXAMPLES, ROOT
+from doe_helpers import EXAMPLES, ROOT
 
 from demcal.doe import Factor, fit_response_surface, plackett_burman, read_table, table_design
 from demcal.errors import DemcalError

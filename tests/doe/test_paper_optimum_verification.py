@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from conftest import EXAMPLES
+from doe_helpers import EXAMPLES
 from scipy import stats
 
 from demcal.doe import (optimize_to_target, read_table, relative_error_percent, target_desirability,

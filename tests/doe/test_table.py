@@ -6,7 +6,7 @@ import subprocess
 import sys
 
 import pytest
-from conftest import ROOT
+from doe_helpers import ROOT
 
 PAPER_NAMES = ["tea_tea_restitution", "tea_tea_static_friction", "tea_tea_rolling_friction",
                "tea_pvc_restitution", "tea_pvc_static_friction", "tea_pvc_rolling_friction"]

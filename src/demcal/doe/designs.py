@@ -213,6 +213,20 @@ def central_composite(factors, alpha="rotatable", n_center: int | None = None,
     return _make("ccd", factors, coded, seed, n_center=n_center)
 
 
+def ascent_start(low, high, direction):
+    """Where a steepest-ascent path starts: the end of the range it moves away from (the paper's
+    Table 7 starts at the low ends of factors with a positive effect)."""
+    return np.where(np.asarray(direction) >= 0, low, high) if np.ndim(direction) else (low if direction >= 0 else high)
+
+
+def ascent_path_value(start, signed_step, step_number):
+    """The value at step ``step_number`` (1 = the start) of a steepest-ascent path.
+
+    # Steepest-ascent path: x_j = x_start + (j - 1) * sign(effect) * step
+    """
+    return start + (step_number - 1) * signed_step
+
+
 def steepest_ascent(factors, effects, steps=None, *, start=None, n_runs: int = 5,
                     base_step_coded: float = 0.5, ascent: bool = True, hold=()) -> Design:
     """A steepest-ascent (or descent) path from effect signs and step sizes.
@@ -250,14 +264,14 @@ def steepest_ascent(factors, effects, steps=None, *, start=None, n_runs: int = 5
         if not np.all(np.isfinite(step_actual)):
             raise DemcalError(f"steps must be finite numbers, got {step_actual.tolist()}", field="steepest_ascent.steps")
     if start is None:
-        start = np.array([f.low if d >= 0 else f.high for f, d in zip(factors, direction)])
+        start = ascent_start(np.array([f.low for f in factors]), np.array([f.high for f in factors]), direction)
     start = np.asarray(start, dtype=float).ravel()
     if start.size != k:
         raise DemcalError(f"needs one start value per factor ({k}), got {start.size}",
                           field="steepest_ascent.start")
     if not np.all(np.isfinite(start)):
         raise DemcalError(f"start values must be finite numbers, got {start.tolist()}", field="steepest_ascent.start")
-    path = start[None, :] + np.arange(n_runs)[:, None] * (direction * step_actual)[None, :]
+    path = ascent_path_value(start[None, :], (direction * step_actual)[None, :], np.arange(1, n_runs + 1)[:, None])
     coded = np.column_stack([f.to_coded(path[:, j]) for j, f in enumerate(factors)])
     all_factors = factors + hold
     coded = np.column_stack([coded, np.zeros((n_runs, len(hold)))])

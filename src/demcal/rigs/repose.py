@@ -169,13 +169,8 @@ def build_species(cfg: ReposeConfig) -> list[Species]:
 
 
 def _load_template(stream, sphere_radius: float, contact_radius: float, field_name: str):
-    try:
-        from demcal.particles import Template, load_builtin_template
-    except ImportError as exc:  # the particles package has not landed in this checkout
-        raise DemcalError(
-            f"leaf templates need demcal.particles ({exc}); use particles.kind = 'spheres'",
-            field=f"{field_name}.name",
-        ) from None
+    from demcal.particles import Template, load_builtin_template
+
     if stream.file:
         path = Path(stream.file)
         if not path.exists():
@@ -185,8 +180,6 @@ def _load_template(stream, sphere_radius: float, contact_radius: float, field_na
         return Template.load(path)
     try:
         return load_builtin_template(stream.name, sphere_radius=sphere_radius, contact_radius=contact_radius)
-    except TypeError:
-        return load_builtin_template(stream.name, sphere_radius=sphere_radius)
     except DemcalError as exc:
         raise DemcalError(str(exc), field=f"{field_name}.name") from None
 
@@ -482,7 +475,7 @@ class _Run:
         self.total_estimate = self.sim.time + max(ph.rest_min_time_s, 0.2)
 
     # -- output -----------------------------------------------------------------------
-    def write_outputs(self, measurement, result_dict: dict[str, Any]) -> None:
+    def write_outputs(self, measurement) -> None:
         out = self.out_dir
         if out is None:
             return
@@ -571,7 +564,7 @@ def run_repose_test(
         files=run.files,
     )
     if out is not None:
-        run.write_outputs(measurement, {})
+        run.write_outputs(measurement)
     wall = _time.perf_counter() - wall0
     result = _replace(result, wall_time_s=wall, files=dict(run.files))
     if out is not None:

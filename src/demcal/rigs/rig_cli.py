@@ -16,6 +16,7 @@ from rich.console import Console
 from rich.table import Table
 
 from demcal.errors import DemcalError, prepare_output_dir, strict_json
+from demcal.rigs.cli import _quiet_warp
 
 rig_app = typer.Typer(help="Virtual test benches (rigs): list them, run one.", no_args_is_help=True)
 
@@ -80,8 +81,3 @@ def run_rig(
     if out is not None:
         console.print(f"outputs in {out}")
 
-
-def _quiet_warp() -> None:
-    import warp
-
-    warp.config.quiet = True

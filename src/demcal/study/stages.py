@@ -12,6 +12,7 @@ import math
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+from demcal.doe.designs import ascent_path_value, ascent_start
 from demcal.study.config import physical_limits
 
 # The paper strategy's stages (a study stores its own list in meta "stages").
@@ -115,8 +116,7 @@ class AscentPlan:
             if step_number > n:
                 return levels[-1] + (step_number - n) * (levels[-1] - levels[-2])
             return levels[0] - (1 - step_number) * (levels[1] - levels[0])
-        # Steepest-ascent path: x = x_start + (j - 1) * sign(effect) * step
-        return self.start[name] + (step_number - 1) * self.step[name]
+        return ascent_path_value(self.start[name], self.step[name], step_number)
 
     def point(self, step_number: int) -> dict[str, float]:
         """Parameters of step `step_number` (1 = start; 0, -1, ... or n+1, ... are extensions)."""
@@ -156,7 +156,7 @@ def plan_ascent(significant: list[str], effects: dict[str, float], ranges: dict[
         direction = 1.0 if effects[name] >= 0 else -1.0
         size = step_sizes.get(name, (high - low) / (n_steps - 1))
         signed[name] = direction * size
-        first[name] = start.get(name, low if direction > 0 else high)
+        first[name] = start.get(name, ascent_start(low, high, direction))
     described = ", ".join(
         f"{n} {list(explicit[n])} (given)" if n in explicit else
         f"{n} {'+' if signed[n] > 0 else '-'}{abs(signed[n]):.4g} from {first[n]:.4g}" for n in significant)
