@@ -17,6 +17,7 @@ so a user package adds one without touching demcal (see :mod:`demcal.rigs.regist
 
 from __future__ import annotations
 
+import copy
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
@@ -111,6 +112,24 @@ class Rig(ABC):
                    wall: str, templates: list[dict[str, Any]]) -> dict[str, Any]:
         """The TOML dict ``data`` with the study's materials (name -> density_kg_m3, shear_modulus_pa,
         poisson_ratio), particle and wall material names and templates (name, mass_rate, file) merged in."""
+
+    # the sections of ``[materials]`` that hold the particle's and the wall's material (their roles)
+    material_roles: ClassVar[tuple[str, str]] = ("particle", "wall")
+
+    def with_study_materials(self, data: dict[str, Any], materials: Mapping[str, Mapping[str, float]],
+                             particle: str, wall: str) -> dict[str, Any]:
+        """A copy of ``data`` whose particle and wall roles carry the study's material names and, where the
+        study gives them (``density_kg_m3``, ``shear_modulus_pa``, ``poisson_ratio``), their values."""
+        merged = copy.deepcopy(data)
+        roles = merged.setdefault("materials", {})
+        for role, name in zip(self.material_roles, (particle, wall)):
+            section = roles.setdefault(role, {})
+            section["name"] = name
+            if name in materials:
+                m = materials[name]
+                section.update({"density": m["density_kg_m3"], "shear_modulus": m["shear_modulus_pa"],
+                                "poisson_ratio": m["poisson_ratio"]})
+        return merged
 
     # -- running ---------------------------------------------------------------------------
     @abstractmethod

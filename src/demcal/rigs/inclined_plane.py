@@ -374,15 +374,7 @@ class InclinedPlaneRig(Rig):
 
     def with_study(self, data: dict[str, Any], materials: Mapping[str, Mapping[str, float]], particle: str,
                    wall: str, templates: list[dict[str, Any]]) -> dict[str, Any]:
-        merged = json.loads(json.dumps(data))
-        roles = merged.setdefault("materials", {})
-        for role, name in (("particle", particle), ("wall", wall)):
-            section = roles.setdefault(role, {})
-            section["name"] = name
-            if name in materials:
-                m = materials[name]
-                section.update({"density": m["density_kg_m3"], "shear_modulus": m["shear_modulus_pa"],
-                                "poisson_ratio": m["poisson_ratio"]})
+        merged = self.with_study_materials(data, materials, particle, wall)
         if templates:  # the study's first template is the body laid on the plate
             first = templates[0]
             body = merged.setdefault("body", {})

@@ -8,7 +8,6 @@ how a study's materials and templates reach the config, which responses the run 
 
 from __future__ import annotations
 
-import copy
 from pathlib import Path
 from typing import Any, ClassVar, Mapping
 
@@ -35,6 +34,7 @@ class ReposeRig(Rig):
         "angle_level_deg": ("deg", "repose angle of the equal-area profile (whole surface)"),
     }
     default_response: ClassVar[str] = "angle_xy_deg"
+    material_roles: ClassVar[tuple[str, str]] = ("tea", "pvc")  # the config's sections, named before other materials
     # names an older study config may give its response by (runner_options.response)
     response_aliases: ClassVar[dict[str, str]] = {"angle_deg": "angle_xy_deg"}
 
@@ -54,15 +54,7 @@ class ReposeRig(Rig):
                    wall: str, templates: list[dict[str, Any]]) -> dict[str, Any]:
         """The study's particle material fills the ``tea`` role, its wall material the ``pvc`` role
         (names and, where the study gives them, values); its templates replace the rig's."""
-        merged = copy.deepcopy(data)
-        roles = merged.setdefault("materials", {})
-        for role, name in (("tea", particle), ("pvc", wall)):
-            section = roles.setdefault(role, {})
-            section["name"] = name
-            if name in materials:
-                m = materials[name]
-                section.update({"density": m["density_kg_m3"], "shear_modulus": m["shear_modulus_pa"],
-                                "poisson_ratio": m["poisson_ratio"]})
+        merged = self.with_study_materials(data, materials, particle, wall)
         if templates:
             merged.setdefault("particles", {})["kind"] = "templates"
             merged["particles"]["templates"] = [dict(t) for t in templates]
