@@ -153,13 +153,15 @@ def config_from_dict(data: Mapping[str, Any], overrides: Mapping[str, Any] | Non
     """Defaults, the TOML dict over them, then overrides (contact parameters by their study names,
     or dotted paths) -> a validated config, or one DemcalError naming the field."""
     merged = deep_merge(InclinedPlaneConfig().model_dump(mode="python"), json.loads(json.dumps(dict(data))))
-    names = parameter_paths(merged["materials"]["particle"]["name"], merged["materials"]["wall"]["name"])
     valid = set(dotted_paths(InclinedPlaneConfig))
-    for key, value in (overrides or {}).items():
-        path = names.get(key, key)
-        if path not in valid:
+    overrides = dict(overrides or {})
+    for key in [k for k in overrides if k in valid]:  # dotted paths first: they may rename the materials
+        set_dotted(merged, key, overrides.pop(key), key)
+    names = parameter_paths(str(merged["materials"]["particle"]["name"]), str(merged["materials"]["wall"]["name"]))
+    for key, value in overrides.items():
+        if key not in names:
             raise DemcalError(f"unknown override {key!r}; valid names: {', '.join([*names, *sorted(valid)])}", field=key)
-        set_dotted(merged, path, value, key)
+        set_dotted(merged, names[key], value, key)
     try:
         return InclinedPlaneConfig.model_validate(merged)
     except ValidationError as exc:
