@@ -71,7 +71,7 @@ def run_rig(
         return
     console = Console()
     for name, r in result.responses.items():
-        console.print(f"{name:<22} {r.value:10.4g} {r.unit:<4} {r.description}")
+        console.print(f"{name:<22} {r.value:10.4g} {r.unit}")
     why = result.record.get("why_no_angle")
     if why:
         console.print(f"[yellow]no angle: {why}[/yellow]")
