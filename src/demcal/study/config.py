@@ -45,8 +45,10 @@ class StudySection(_Strict):
     wall_material: str = Field(default="pvc", pattern=MATERIAL_NAME_PATTERN, max_length=64)
 
 
-class MaterialConfig(_Strict):
-    """Intrinsic parameters of one material (SI, unit in the key) or a `demcal lab` result."""
+class MaterialEntry(_Strict):
+    """How a study gives one material: values (SI, unit in the key) or a `demcal lab` result file.
+    It resolves (study.context.resolved_materials) to the one material model of the rigs,
+    demcal.rigs.config_io.MaterialConfig, and is validated by it."""
 
     density_kg_m3: float | None = Field(default=None, gt=0, le=22590.0)  # osmium, the densest element: 22 590
     shear_modulus_pa: float | None = Field(default=None, gt=0, le=1e12)  # diamond: ~0.5e12 Pa
@@ -185,7 +187,7 @@ class ExecutionConfig(_Strict):
 
 class StudyConfig(_Strict):
     study: StudySection = Field(default_factory=StudySection)
-    materials: dict[str, MaterialConfig] = Field(default_factory=dict)
+    materials: dict[str, MaterialEntry] = Field(default_factory=dict)
     templates: list[TemplateConfig] = Field(default_factory=list)
     # the virtual test: a registered rig's name ("inclined-plane"), a preset ("repose-quick"), a TOML
     # path, or a [rig] table (kind = rig name, base = preset or file, and keys of the rig's config)
@@ -262,7 +264,7 @@ class StudyConfig(_Strict):
 
     @field_validator("materials")
     @classmethod
-    def _material_names(cls, value: dict[str, MaterialConfig]) -> dict[str, MaterialConfig]:
+    def _material_names(cls, value: dict[str, MaterialEntry]) -> dict[str, MaterialEntry]:
         for name in value:
             if not re.fullmatch(MATERIAL_NAME_PATTERN, name) or len(name) > 64:
                 raise ValueError(f"{name!r} is not a valid material name; use {_MATERIAL_RULE}")

@@ -102,8 +102,23 @@ def resolved_materials(cfg: StudyConfig) -> dict[str, dict[str, float]]:
             values.update({k: v for k, v in read_lab_result(cfg.resolve_path(material.lab_result),
                                                               field=f"materials.{name}.lab_result").items()
                            if values.get(k) is None})
-        out[name] = {k: float(v) for k, v in values.items()}
+        out[name] = _validated(name, {k: float(v) for k, v in values.items()})
     return out
+
+
+def _validated(name: str, values: dict[str, float]) -> dict[str, float]:
+    """The values checked by the one material model (config_io.MaterialConfig: bounds and their reasons)."""
+    from pydantic import ValidationError
+
+    from demcal.rigs.config_io import MaterialConfig, validation_error
+
+    try:
+        MaterialConfig(name=name, density=values["density_kg_m3"], shear_modulus=values["shear_modulus_pa"],
+                       poisson_ratio=values["poisson_ratio"])
+    except ValidationError as exc:
+        err = validation_error(exc, MaterialConfig)
+        raise DemcalError(str(err).removeprefix(f"{err.field}: "), field=f"materials.{name}.{err.field}") from None
+    return values
 
 
 _LAB_KEYS = {
