@@ -21,8 +21,6 @@ from demcal.dem.materials import CONTACT_PROPERTIES, PAPER_CODES, pair_parameter
 from demcal.errors import DemcalError, read_text
 from demcal.rigs.config_io import MATERIAL_NAME_PATTERN
 
-# Built-in leaf templates shipped by demcal.particles.
-BUILTIN_TEMPLATES = ("single_bud", "one_bud_one_leaf", "one_bud_two_leaves")
 # The runner of the registered rigs (demcal.rigs.registry), under the name stored studies hash.
 DEFAULT_RUNNER = "demcal.study.runners:repose_runner"
 
@@ -459,6 +457,8 @@ def _check_semantics(cfg: StudyConfig) -> None:
             for key in ("density_kg_m3", "shear_modulus_pa", "poisson_ratio"):
                 if getattr(material, key) is None:
                     raise DemcalError(f"missing; give {key} or lab_result = 'path/to/lab.json'", field=f"{field}.{key}")
+    from demcal.particles.builtin import BUILTIN_NAMES as BUILTIN_TEMPLATES  # the shipped leaf templates
+
     for index, template in enumerate(cfg.templates):
         field = f"templates[{template.name}]"
         if template.file is not None:

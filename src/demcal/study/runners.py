@@ -25,6 +25,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from demcal.dem.materials import PAPER_FACTOR_NAMES
 from demcal.errors import DemcalError
 from demcal.study.records import jsonable
 
@@ -162,22 +163,10 @@ def _execute(task: RunTask) -> tuple[bool, dict[str, Any] | None, str | None, bo
 
 # Planted effects in coded units (half the PB "effect"), loosely shaped like the paper's Table 6:
 # X2, X3 and X5 matter, X1, X4, X6 hardly.
-PLANTED_LINEAR = {
-    "tea_tea_restitution": 0.08,
-    "tea_tea_static_friction": 0.96,
-    "tea_tea_rolling_friction": 0.80,
-    "tea_pvc_restitution": 0.05,
-    "tea_pvc_static_friction": 0.45,
-    "tea_pvc_rolling_friction": -0.04,
-}
-PLANTED_RANGES = {
-    "tea_tea_restitution": (0.01, 0.09),
-    "tea_tea_static_friction": (0.8, 1.0),
-    "tea_tea_rolling_friction": (0.01, 0.2),
-    "tea_pvc_restitution": (0.01, 0.2),
-    "tea_pvc_static_friction": (0.6, 0.8),
-    "tea_pvc_rolling_friction": (0.01, 0.05),
-}
+PLANTED_LINEAR = dict(zip(PAPER_FACTOR_NAMES, (0.08, 0.96, 0.80, 0.05, 0.45, -0.04)))  # X1..X6
+# the paper's Table 2 ranges of X1..X6
+PLANTED_RANGES = dict(zip(PAPER_FACTOR_NAMES, ((0.01, 0.09), (0.8, 1.0), (0.01, 0.2), (0.01, 0.2), (0.6, 0.8),
+                                               (0.01, 0.05))))
 
 
 def planted_response(params: dict[str, float], seed: int, out_dir: str | Path | None = None, *,
