@@ -25,14 +25,6 @@ import doc_examples as dx  # noqa: E402
 # work lands. To finish a page: delete its line here, run `.venv/bin/python -m pytest tests/docs`,
 # fix or mark (slow / skip: REASON) each block that fails.
 PENDING_PAGES = {
-    "README.md": "the first-hour README (issue 13 item 2) and its planted-response demo study are written "
-                 "after the study branch's new config ([strategy] table) lands",
-    "docs/study.md": "study config and strategies being rewritten (branch study: the [strategy] table)",
-    "docs/report.md": "report diagnostics and captions being rewritten (branch study)",
-    "docs/engine.md": "engine page being rewritten (branch engine)",
-    "docs/benchmarks.md": "engine benchmarks being rewritten (branch engine)",
-    "docs/repose.md": "repose rig, VTU series and ParaView recipe being rewritten (branch preset)",
-    "docs/measure.md": "repose measurement and sector count being rewritten (branch preset)",
 }
 
 BLOCKS = dx.all_blocks()

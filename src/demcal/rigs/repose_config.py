@@ -26,13 +26,13 @@ from pydantic import Field, ValidationError, model_validator
 
 from demcal.dem.materials import pair_parameter_names
 from demcal.errors import DemcalError, read_text, warn
+from demcal.measure.repose import DEFAULT_N_SECTORS
 from demcal.rigs.config_io import MATERIAL_NAME_PATTERN, MaterialConfig  # noqa: F401 -- re-exported
 from demcal.rigs.config_io import ConfigSection as _Section
 from demcal.rigs.config_io import FieldError as _FieldError
 from demcal.rigs.config_io import bounded as _limit
 from demcal.rigs.config_io import deep_merge, dotted_paths, has_a_value, validation_error
 from demcal.rigs.config_io import parse_override_pairs, parse_override_value  # noqa: F401 -- re-exported
-
 
 
 def interaction_parameters(particle: str = "tea", wall: str = "pvc") -> dict[str, str]:
@@ -294,7 +294,7 @@ class MeasureConfig(_Section):
     bins d/2, slab half-width 2.5 d). Leaf piles are rough on the scale of a leaf: wider slabs
     and bins give a steadier envelope."""
 
-    n_sectors: int = Field(36, ge=4)
+    n_sectors: int = Field(DEFAULT_N_SECTORS, ge=4)  # the measurement's own default
     bin_width_mm: float | None = Field(None, gt=0)
     strip_half_width_mm: float | None = Field(None, gt=0)
     min_points: int = Field(5, ge=3)
@@ -314,8 +314,10 @@ class MeasureConfig(_Section):
 
 class OutputConfig(_Section):
     pictures: bool = True
-    vtu: bool = True
-    # Also write a VTU frame every this many seconds of simulated time (0 -> final state only).
+    vtu: bool = True  # the final state as VTU (vtu/particles_*.vtu, walls_*.vtu and their .pvd)
+    # A time series for ParaView: a VTU frame of particles and walls every this many seconds of
+    # simulated time, listed with their times in vtu/particles.pvd and vtu/walls.pvd (the final
+    # state is the last frame); > 0 writes it even with vtu = false. 0 -> final state only.
     vtu_every_s: float = _limit(0.0, ge=0, le=600.0, why=_SIM_TIME)
 
 
