@@ -29,14 +29,15 @@ from typing import Any, Callable
 
 import numpy as np
 
+from demcal.dem.materials import Material, rayleigh_time_step
 from demcal.errors import DemcalError
 from demcal.rigs.factory import FactoryRegion, ParticleFactory, Species, species_from_arrays, sphere_species
-from demcal.rigs.geometry import WallMesh, cylinder_mesh, plate_mesh
+from demcal.dem.walls import WallMesh, cylinder_mesh
+from demcal.dem.walls import square_plate_mesh as plate_mesh
 from demcal.rigs.repose_config import (
     INTERACTION_PARAMETERS,
     ReposeConfig,
     load_repose_config,
-    rayleigh_time_step,
     repose_config_from_dict,
 )
 
@@ -199,13 +200,8 @@ def build_species(cfg: ReposeConfig) -> list[Species]:
 
 
 def _load_template(stream, sphere_radius: float, contact_radius: float, field_name: str):
-    try:
-        from demcal.particles import Template, load_builtin_template
-    except ImportError as exc:  # the particles package has not landed in this checkout
-        raise DemcalError(
-            f"leaf templates need demcal.particles ({exc}); use particles.kind = 'spheres'",
-            field=f"{field_name}.name",
-        ) from None
+    from demcal.particles import Template, load_builtin_template
+
     if stream.file:
         path = Path(stream.file)
         if not path.exists():
@@ -215,8 +211,6 @@ def _load_template(stream, sphere_radius: float, contact_radius: float, field_na
         return Template.load(path)
     try:
         return load_builtin_template(stream.name, sphere_radius=sphere_radius, contact_radius=contact_radius)
-    except TypeError:
-        return load_builtin_template(stream.name, sphere_radius=sphere_radius)
     except DemcalError as exc:
         raise DemcalError(str(exc), field=f"{field_name}.name") from None
 
@@ -268,7 +262,8 @@ def default_time_step(cfg: ReposeConfig, species: list[Species]) -> float:
     for sp in species:
         radii = sp.radii if sp.radius_sampler is None else sp.radius_sampler(np.random.default_rng(0), 1000)
         # Rayleigh time step of the stream's smallest sphere at its own density
-        steps.append(rayleigh_time_step(float(np.min(radii)), sp.density, tea.shear_modulus, tea.poisson_ratio))
+        steps.append(rayleigh_time_step(Material(tea.name, sp.density, tea.shear_modulus, tea.poisson_ratio),
+                                        float(np.min(radii))))
     return cfg.solver.rayleigh_fraction * min(steps)
 
 
@@ -671,7 +666,7 @@ class _Run:
         self.total_estimate = self.sim.time + max(ph.rest_min_time_s, 0.2)
 
     # -- output -----------------------------------------------------------------------
-    def write_outputs(self, measurement, result_dict: dict[str, Any]) -> None:
+    def write_outputs(self, measurement) -> None:
         out = self.out_dir
         if out is None:
             return
@@ -782,7 +777,7 @@ def run_repose_test(
         pile_phase_times=tuple(run.pile_phase_times),
     )
     if out is not None:
-        run.write_outputs(measurements, {})
+        run.write_outputs(measurements)
     wall = _time.perf_counter() - wall0
     result = _replace(result, wall_time_s=wall, files=dict(run.files))
     if out is not None:
