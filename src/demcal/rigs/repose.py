@@ -30,7 +30,7 @@ from typing import Any, Callable
 import numpy as np
 
 from demcal.dem.materials import Material, rayleigh_time_step
-from demcal.errors import DemcalError
+from demcal.errors import DemcalError, warn
 from demcal.rigs.factory import FactoryRegion, ParticleFactory, Species, species_from_arrays, sphere_species
 from demcal.dem.walls import WallMesh, cylinder_mesh
 from demcal.dem.walls import square_plate_mesh as plate_mesh
@@ -99,6 +99,7 @@ class ReposeResult:
     files: dict[str, str] = field(default_factory=dict)
     pile_measurements: tuple = ()  # every pile's ReposeMeasurement (rig.n_piles of them)
     pile_phase_times: tuple = ()  # several piles: each pile's own settle / lift / rest durations, s
+    unstable_reruns: tuple = ()  # the steps (s) of the attempts that blew up before this run, and why
 
     def to_dict(self) -> dict[str, Any]:
         piles = [pm.to_dict() for pm in (self.pile_measurements or (self.measurement,)) if hasattr(pm, "to_dict")]
@@ -119,6 +120,7 @@ class ReposeResult:
             "phase_wall_times_s": {k: round(v, 3) for k, v in self.phase_wall_times.items()},
             "seed": self.seed,
             "dt_s": self.dt,
+            "unstable_reruns": [dict(r) for r in self.unstable_reruns],
             "step_count": self.step_count,
             "generated_mass_g": round(self.generated_mass_kg * 1e3, 6),
             "lost_spheres": self.lost_spheres,
@@ -695,6 +697,10 @@ class _Run:
         self.files["config"] = str(out / "config.json")
 
 
+# the step of a rerun after a blow-up, x the step that blew up
+UNSTABLE_STEP_FACTOR = 0.7
+
+
 def run_repose_test(
     cfg: ReposeConfig,
     seed: int = 0,
@@ -705,11 +711,56 @@ def run_repose_test(
 
     ``out_dir`` (optional) receives result.json, final_state.npz, VTU of the final state
     and the pictures (side view with fitted lines, height map).
-    """
-    from demcal.measure import measure_repose_angle
 
+    A run that becomes unstable (the engine's energy blow-up check) is run again from the start
+    at UNSTABLE_STEP_FACTOR x the step, up to ``solver.unstable_retries`` times, with a warning;
+    the result lists the attempts (``unstable_reruns``).
+    """
     if not isinstance(cfg, ReposeConfig):
         raise DemcalError("expected a ReposeConfig (use load_repose_config)", field="config")
+    failed: list[dict[str, Any]] = []
+    attempt_cfg = cfg
+    while True:
+        try:
+            result = _run_repose_once(attempt_cfg, seed, out_dir, progress)
+        except DemcalError as err:
+            if not _is_blow_up(err) or len(failed) >= cfg.solver.unstable_retries:
+                if failed:
+                    steps = ", ".join(f"{f['dt_s']:.3g} s" for f in failed)
+                    raise DemcalError(f"{_message(err)} (also at the larger steps {steps}; lower solver.rayleigh_"
+                                      "fraction or set solver.dt)", field=err.field) from err
+                raise
+            dt = err.dt_s
+            failed.append({"dt_s": dt, "error": _message(err)})
+            warn(f"the run became unstable at dt = {dt:.3g} s ({_message(err)}); running it again from the start "
+                 f"at {UNSTABLE_STEP_FACTOR:g} x the step", field="solver.dt")
+            attempt_cfg = _with_time_step(attempt_cfg, UNSTABLE_STEP_FACTOR * dt)
+            continue
+        if failed:
+            result = _replace(result, unstable_reruns=tuple(failed))
+            if out_dir is not None:
+                (Path(out_dir) / "result.json").write_text(json.dumps(result.to_dict(), indent=2))
+        return result
+
+
+def _is_blow_up(err: DemcalError) -> bool:
+    """The engine's energy blow-up / overlap check (not a bad input or an unmet criterion)."""
+    return err.field == "dt" and "became unstable" in str(err) and hasattr(err, "dt_s")
+
+
+def _message(err: DemcalError) -> str:
+    text = str(err)
+    return text[len(err.field) + 2:] if err.field and text.startswith(f"{err.field}: ") else text
+
+
+def _with_time_step(cfg: ReposeConfig, dt: float) -> ReposeConfig:
+    return cfg.model_copy(update={"solver": cfg.solver.model_copy(update={"dt": float(dt)})})
+
+
+def _run_repose_once(cfg: ReposeConfig, seed: int, out_dir: str | Path | None,
+                     progress: ProgressCallback | None) -> ReposeResult:
+    from demcal.measure import measure_repose_angle
+
     wall0 = _time.perf_counter()
     out = Path(out_dir) if out_dir is not None else None
     run = _Run(cfg, seed, out, progress)
@@ -722,13 +773,19 @@ def run_repose_test(
         fn(*args)
         run.phase_wall[phase] = _time.perf_counter() - w
 
-    timed("fill", run.fill)
-    if len(run.offsets) == 1:
-        timed("settle", run.wait_until_still, "settle", ph.settle_min_time_s, ph.settle_time_limit_s, "phases.settle_time_limit_s")
-        timed("lift", run.lift)
-        timed("rest", run.wait_until_still, "rest", ph.rest_min_time_s, ph.rest_time_limit_s, "phases.rest_time_limit_s")
-    else:
-        timed("piles", run.piles_in_step)
+    try:
+        timed("fill", run.fill)
+        if len(run.offsets) == 1:
+            timed("settle", run.wait_until_still, "settle", ph.settle_min_time_s, ph.settle_time_limit_s,
+                  "phases.settle_time_limit_s")
+            timed("lift", run.lift)
+            timed("rest", run.wait_until_still, "rest", ph.rest_min_time_s, ph.rest_time_limit_s,
+                  "phases.rest_time_limit_s")
+        else:
+            timed("piles", run.piles_in_step)
+    except DemcalError as err:
+        err.dt_s = float(sim.dt)  # the step that blew up, for a rerun at a smaller one
+        raise
 
     w = _time.perf_counter()
     positions, radii, body_ids = sim.positions(), sim.radii(), sim.body_ids()

@@ -277,6 +277,10 @@ class SolverConfig(_Section):
                               "exceeds the Rayleigh step of any sphere a repose rig holds; leave dt out for 20 % "
                               "of the Rayleigh step")
     rayleigh_fraction: float = Field(0.2, gt=0, le=1)
+    # A run that blows up (a sphere far above any plausible speed) is run again from the start at
+    # UNSTABLE_STEP_FACTOR x its step, at most this many times (0: fail at once). A pile is chaotic:
+    # the rerun is another draw of the same model, not the failed pile repaired; the result says so.
+    unstable_retries: int = Field(2, ge=0, le=5)
     device: str = "cpu"
     # Contact detection runs on an axis-aligned box around plate and factory.
     domain_margin_mm: float = _limit(20.0, ge=0, le=10000.0, why=_LAB_LENGTH)
