@@ -34,6 +34,9 @@ def test_whole_pipeline_on_the_tiny_dem_preset(tmp_path):
         "materials": {"tea": {"density_kg_m3": 851.4, "shear_modulus_pa": 3.3e6, "poisson_ratio": 0.4},
                       "pvc": {"density_kg_m3": 1200.0, "shear_modulus_pa": 1.8e10, "poisson_ratio": 0.45}},
         "target": {"angle_deg": 18.0},
+        # the whole-surface reading: the paper's +X/+Y flanks of a ~4-diameter pile are often rejected
+        # as plateaus (NaN), and a screening short of runs cannot be fitted
+        "response": "angle_cone_deg",
         "factors": [{"name": n, "low": lo, "high": hi} for n, lo, hi in FACTORS],
         "screening": {"runs": 8, "selection": "top_k", "top_k": 3},
         "steepest_ascent": {"steps": 3, "max_extra_steps": 1},

@@ -25,7 +25,8 @@ from pathlib import Path
 from demcal.errors import DemcalError
 from demcal.study import lock as study_lock
 from demcal.study.manifest import MANIFEST_NAME, ManifestError, RunManifest, read_run_manifest, run_folders
-from demcal.study.store import STORE_NAME, StoreDamaged, _json_default, check_store, create_store_file
+from demcal.study.plain import jsonable
+from demcal.study.store import STORE_NAME, StoreDamaged, check_store, create_store_file
 
 
 @dataclass
@@ -161,7 +162,7 @@ def _write_store(path: Path, manifests: list[RunManifest], without: list[str], r
                   "manifests_rejected": len(rejected), "old_store": damage or "replaced (--force)"}
         for key, value in (("status", "rebuilt"), ("rebuilt", record)):
             conn.execute("INSERT INTO meta (key, value_json) VALUES (?, ?)",
-                         (key, json.dumps(value, sort_keys=True, default=_json_default)))
+                         (key, json.dumps(jsonable(value), sort_keys=True)))
         conn.execute("COMMIT")
     finally:
         conn.close()

@@ -36,6 +36,7 @@ from typing import Any, Iterator
 from demcal.errors import DemcalError, one_line
 from demcal.study import lock as study_lock
 from demcal.study.manifest import manifest_paths, run_folders
+from demcal.study.plain import jsonable
 
 STORE_NAME = "study.sqlite"
 SQLITE_HEADER = b"SQLite format 3\x00"
@@ -229,7 +230,7 @@ class StudyStore:
             """INSERT INTO stages (name, position, status, payload_json, updated_at) VALUES (?, ?, ?, ?, ?)
                ON CONFLICT(name) DO UPDATE SET position = excluded.position, status = excluded.status,
                    payload_json = excluded.payload_json, updated_at = excluded.updated_at""",
-            (name, position, status, json.dumps(payload, sort_keys=True, default=_json_default), time.time()),
+            (name, position, status, json.dumps(jsonable(payload), sort_keys=True), time.time()),
         )
 
     def stage(self, name: str) -> dict[str, Any] | None:
@@ -249,7 +250,7 @@ class StudyStore:
     def set_meta(self, key: str, value: Any) -> None:
         self._transaction(
             "INSERT INTO meta (key, value_json) VALUES (?, ?) ON CONFLICT(key) DO UPDATE SET value_json = excluded.value_json",
-            (key, json.dumps(value, sort_keys=True, default=_json_default)),
+            (key, json.dumps(jsonable(value), sort_keys=True)),
         )
 
     def meta(self, key: str, default: Any = None) -> Any:
@@ -259,21 +260,6 @@ class StudyStore:
     def iter_meta(self) -> Iterator[tuple[str, Any]]:
         for row in self._conn.execute("SELECT key, value_json FROM meta ORDER BY key"):
             yield row["key"], json.loads(row["value_json"])
-
-
-def _json_default(value: Any) -> Any:
-    try:
-        import numpy as np
-
-        if isinstance(value, np.generic):
-            return value.item()
-        if isinstance(value, np.ndarray):
-            return value.tolist()
-    except ImportError:  # pragma: no cover
-        pass
-    if isinstance(value, Path):
-        return str(value)
-    raise TypeError(f"not JSON-able: {type(value).__name__}")
 
 
 def _record(row: sqlite3.Row) -> RunRecord:
