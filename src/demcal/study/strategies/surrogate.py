@@ -410,12 +410,14 @@ class Strategy(_Strategy):
             if ready and outlook["more"] == 0 and outlook["now"] >= 1e-3 and (
                     outlook["now"] >= BALANCED_FLOOR * opt.probability or outlook["now"] >= outlook["later"]):
                 stop_kind = "balanced"
+                later = (f"at least {outlook['cost_later']:.0f} after more search" if math.isfinite(outlook["cost_later"])
+                         else "and more search would leave the verification too few runs to pass")
                 stop_reason = (f"more search would cost more runs than it saves: P(|angle - {target:g}| < {margin:g} deg "
                                f"and the verification passes) = {outlook['now']:.3f} now (at most {outlook['later']:.3f} "
                                f"after more search, at the measured seed sd {noise_sd:.3g} deg), so one verified "
                                f"calibration costs about {outlook['cost_now']:.0f} runs (runs so far + the "
                                f"verification's ~{outlook['expected_verification_runs']:.0f}, over that chance) now, "
-                               f"at least {outlook['cost_later']:.0f} after more search; after {self._used} runs")
+                               f"{later}; after {self._used} runs")
                 break
             room = left - reserve
             if room <= 0:
