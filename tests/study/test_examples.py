@@ -39,7 +39,8 @@ def test_examples_parse_with_the_papers_factors(name):
             k: TABLE2[k] for k in ("tea_tea_restitution", "tea_pvc_restitution", "tea_pvc_rolling_friction")}
         assert ranges["tea_tea_static_friction"] == (0.3, 0.9) and ranges["tea_tea_rolling_friction"] == (0.005, 0.05)
         assert ranges["tea_pvc_static_friction"] == (0.3, 0.7)
-        assert cfg.runner_options == {"response": "angle_all_round_deg"}
+        # the whole-surface reading of the 4-pile quick preset: the quietest (seed sd 2.3-2.4 deg, docs/repose.md)
+        assert cfg.runner_options == {"response": "angle_cone_deg"}
     assert cfg.target.value_deg == 32.62
     assert (cfg.screening.runs, cfg.verification.runs) == (12, 5)
     if name == "tea-paper.toml":  # the paper's chain and its t-test
