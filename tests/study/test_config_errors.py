@@ -132,3 +132,11 @@ def test_the_repose_runner_returns_the_configured_response(monkeypatch):
     assert math.isnan(repose_runner({}, 0, None, rig="repose-tiny", response="angle_all_round_deg")["angle_deg"])
     with pytest.raises(DemcalError, match="^runner_options.response: unknown response"):
         repose_runner({}, 0, None, rig="repose-tiny", response="angle_z_deg")
+
+
+def test_a_screening_without_a_residual_degree_of_freedom_is_refused_before_any_run():
+    # 3 factors in 4 runs: the mean and 3 effects use all 4, no p-value can be computed
+    three = [{"name": n, "low": lo, "high": hi} for n, lo, hi in TABLE2[:3]]
+    with pytest.raises(DemcalError, match=r"screening.runs: .*at least 5 for 3 factors.*set 8"):
+        parse_study_config(study_dict(factors=three, screening={"runs": 4, "selection": "top_k", "top_k": 2}))
+    assert parse_study_config(study_dict(factors=three, screening={"runs": 8, "selection": "top_k", "top_k": 2}))

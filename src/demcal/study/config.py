@@ -413,10 +413,15 @@ def _check_semantics(cfg: StudyConfig) -> None:
             )
     if len(cfg.factors) < 2:
         raise DemcalError("a screening needs at least 2 factors; add [[factors]] tables", field="factors")
-    if cfg.screening.runs % 4 != 0 or cfg.screening.runs <= len(cfg.factors):
+    # a Plackett-Burman design: a multiple of 4 runs; its effects' p-values need one residual
+    # degree of freedom beyond the mean and the factors' effects
+    fewest = len(cfg.factors) + 2
+    if cfg.screening.runs % 4 != 0 or cfg.screening.runs < fewest:
+        enough = 4 * -(-fewest // 4)
         raise DemcalError(
-            f"a Plackett-Burman design has a multiple of 4 runs, more than the {len(cfg.factors)} factors; "
-            f"got {cfg.screening.runs}, e.g. set 12",
+            f"a Plackett-Burman design has a multiple of 4 runs, and at least {fewest} for {len(cfg.factors)} "
+            f"factors (the mean, one effect each and one residual degree of freedom for the p-values); got "
+            f"{cfg.screening.runs}, set {enough} or more (the paper: 12 for 6 factors)",
             field="screening.runs",
         )
     names = set(cfg.factor_names)
