@@ -54,12 +54,14 @@ PI = wp.constant(3.141592653589793)
 @wp.func
 def _carry_tangential(u: wp.vec3, n: wp.vec3, c: wp.float32, s: wp.float32):
     # project onto the new tangent plane keeping the magnitude (tilt), then twist about n by phi
-    # (c = cos phi, s = sin phi)
-    p = u - n * wp.dot(u, n)
-    pl2 = wp.length_sq(p)
+    # (c = cos phi, s = sin phi): k (c p + s n x u) with p = u - (u.n) n, k = |u| / |p|, |p|^2 = |u|^2 - (u.n)^2
+    un = wp.dot(u, n)
+    ul2 = wp.length_sq(u)
+    pl2 = ul2 - un * un
+    k = wp.float32(1.0)
     if pl2 > wp.float32(0.0):
-        p = p * wp.sqrt(wp.length_sq(u) / pl2)
-    return p * c + wp.cross(n, p) * s
+        k = wp.sqrt(ul2 / pl2)
+    return (u - n * un) * (c * k) + wp.cross(n, u) * (s * k)
 
 
 @wp.func
@@ -99,6 +101,18 @@ def breaks(mt: wp.vec3, ft: wp.vec3, normal_room: wp.float32, shear_room: wp.flo
     return tensile or shear
 
 
+def _cpu_contracted_options() -> dict:
+    """Module options of the bond kernel: Warp's CPU flags plus fused multiply-adds across statements.
+
+    Warp's code generator writes every operation as a statement of its own, so the CPU compiler
+    fuses none of them into FMAs (``-ffp-contract=on`` works inside one statement); nvcc contracts
+    across statements by default, so this gives the CPU build the FMAs a CUDA build already has
+    (measured: ~9 % of the bond kernel on the CPU). Values differ from unfused ones in the last bit.
+    """
+    flags = wp.config.cpu_compiler_flags
+    return {"cpu_compiler_flags": ("-march=native" if flags is None else flags) + " -ffp-contract=fast"}
+
+
 @functools.lru_cache(maxsize=None)
 def bond_kernel(kinematics64: bool, damping: bool, gather: bool):
     """The parallel-bond kernel specialised for one configuration (compiled once per configuration):
@@ -110,7 +124,7 @@ def bond_kernel(kinematics64: bool, damping: bool, gather: bool):
     DAMP = bool(damping)
     GATHER = bool(gather)
 
-    @wp.kernel(enable_backward=False, module="unique")
+    @wp.kernel(enable_backward=False, module="unique", module_options=_cpu_contracted_options())
     def parallel_bond_forces(
         bond_pairs: wp.array(dtype=wp.vec2i), bond_active: wp.array(dtype=wp.int32),
         bond_normal_force: wp.array(dtype=wp.vec3), bond_shear_force: wp.array(dtype=wp.vec3),
