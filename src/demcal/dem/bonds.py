@@ -108,9 +108,12 @@ def _cpu_contracted_options() -> dict:
     fuses none of them into FMAs (``-ffp-contract=on`` works inside one statement); nvcc contracts
     across statements by default, so this gives the CPU build the FMAs a CUDA build already has
     (measured: ~9 % of the bond kernel on the CPU). Values differ from unfused ones in the last bit.
+    Warp's default cap on the SLP vectoriser's recursion depth (4) is lifted back to LLVM's (12):
+    the vec3 arithmetic of a bond packs better (~3 %).
     """
     flags = wp.config.cpu_compiler_flags
-    return {"cpu_compiler_flags": ("-march=native" if flags is None else flags) + " -ffp-contract=fast"}
+    flags = "-march=native" if flags is None else flags.replace("-mllvm=-slp-recursion-max-depth=4", "")
+    return {"cpu_compiler_flags": " ".join((flags + " -ffp-contract=fast").split())}
 
 
 @functools.lru_cache(maxsize=None)
@@ -194,7 +197,6 @@ def bond_kernel(kinematics64: bool, damping: bool, gather: bool):
         rj = radius[j]
         # contact point on the line of centres, midway through the gap/overlap
         ci = n * (ri + wp.float32(0.5) * (dist - ri - rj))
-        cj = ci - d
         w_rel64 = wi64 - wj64
         w_rel = wp.vec3(w_rel64)
         v_rel = wp.vec3((ui - uj) + wp.cross(wj64, d64)) + wp.cross(w_rel, ci)
@@ -256,7 +258,7 @@ def bond_kernel(kinematics64: bool, damping: bool, gather: bool):
                 m = m - n * (wn_s * wp.float32(2.0) * damping_ratio * wp.sqrt(st * polar / ii)) - wt * (
                     wp.float32(2.0) * damping_ratio * wp.sqrt(sn * inertia / ii))
         t_i = m + wp.cross(ci, f)
-        t_j = -m - wp.cross(cj, f)
+        t_j = wp.cross(d, f) - t_i  # -m - c_j x f with c_j = c_i - d
         if wp.static(GATHER):
             bond_force[b] = f
             bond_torque_i[b] = t_i
