@@ -207,8 +207,9 @@ def bond_kernel(kinematics64: bool, damping: bool, gather: bool):
 
         rb = bond_radius[b]
         # Bonding V2 cross-section: A = pi R^2, J = pi R^4 / 2, I = J / 2
-        area = PI * rb * rb
-        polar = wp.float32(0.5) * area * rb * rb
+        rb2 = rb * rb
+        area = PI * rb2
+        polar = wp.float32(0.5) * area * rb2
         inertia = wp.float32(0.5) * polar
         sn = bond_normal_stiffness[b]
         st = bond_shear_stiffness[b]
@@ -222,10 +223,12 @@ def bond_kernel(kinematics64: bool, damping: bool, gather: bool):
         mt = _carry_tangential(bond_bend_moment[b], n, c, s)
 
         # Potyondy-Cundall increments: dFn = -vn Sn A dt, dFt = -vt St A dt, dMn = -wn St J dt, dMt = -wt Sn I dt
-        fn_s = fn_s - vn_s * (sn * area * dt)
-        ft = ft - vt * (st * area * dt)
-        mn_s = mn_s - wn_s * (st * polar * dt)
-        mt = mt - wt * (sn * inertia * dt)
+        sn_a_dt = sn * (area * dt)
+        st_a_dt = st * (area * dt)
+        fn_s = fn_s - vn_s * sn_a_dt
+        ft = ft - vt * st_a_dt
+        mn_s = mn_s - wn_s * (st_a_dt * (wp.float32(0.5) * rb2))  # St J dt, J = A R^2 / 2
+        mt = mt - wt * (sn_a_dt * (wp.float32(0.25) * rb2))  # Sn I dt, I = A R^2 / 4
 
         # breakage: sigma_max = -Fn/A + |Mt| R/I > sigma_c or tau_max = |Ft|/A + |Mn| R/J > tau_c, both
         # sides times A R (> 0; R A/I = 4/R, R A/J = 2/R); fn_s > 0 when the bond is stretched
