@@ -58,7 +58,7 @@ def variant(carry_normal=True, carry_tangential=True, float64=True, breakage=Tru
     """The engine's scatter bond kernel (float64 kinematics, no damping), parts switched off at compile time."""
     CN, CT, F64, BRK, SCAT = carry_normal, carry_tangential, float64, breakage, scatter
 
-    @wp.kernel(enable_backward=False, module="unique")
+    @wp.kernel(enable_backward=False, module="unique", module_options=bonds._cpu_contracted_options())
     def k(bond_pairs: wp.array(dtype=wp.vec2i), bond_active: wp.array(dtype=wp.int32),
           bond_normal_force: wp.array(dtype=wp.vec3), bond_shear_force: wp.array(dtype=wp.vec3),
           bond_twist_moment: wp.array(dtype=wp.vec3), bond_bend_moment: wp.array(dtype=wp.vec3),
@@ -105,16 +105,14 @@ def variant(carry_normal=True, carry_tangential=True, float64=True, breakage=Tru
         ri = radius[i]
         rj = radius[j]
         ci = n * (ri + wp.float32(0.5) * (dist - ri - rj))
-        cj = ci - d
         v_rel = v_rigid + wp.cross(w_rel, ci)
         vn_s = wp.dot(v_rel, n)
         vt = v_rel - n * vn_s
         wn_s = wp.dot(w_rel, n)
         wt = w_rel - n * wn_s
         rb = bond_radius[b]
-        area = bonds.PI * rb * rb
-        polar = wp.float32(0.5) * area * rb * rb
-        inertia = wp.float32(0.5) * polar
+        rb2 = rb * rb
+        area = bonds.PI * rb2
         sn = bond_normal_stiffness[b]
         st = bond_shear_stiffness[b]
         phi = wp.float32(0.5) * wp.dot(w_sum, n) * dt
@@ -129,10 +127,12 @@ def variant(carry_normal=True, carry_tangential=True, float64=True, breakage=Tru
         if wp.static(CT):
             ft = bonds._carry_tangential(ft, n, c, s)
             mt = bonds._carry_tangential(mt, n, c, s)
-        fn_s = fn_s - vn_s * (sn * area * dt)
-        ft = ft - vt * (st * area * dt)
-        mn_s = mn_s - wn_s * (st * polar * dt)
-        mt = mt - wt * (sn * inertia * dt)
+        sn_a_dt = sn * (area * dt)
+        st_a_dt = st * (area * dt)
+        fn_s = fn_s - vn_s * sn_a_dt
+        ft = ft - vt * st_a_dt
+        mn_s = mn_s - wn_s * (st_a_dt * (wp.float32(0.5) * rb2))
+        mt = mt - wt * (sn_a_dt * (wp.float32(0.25) * rb2))
         if wp.static(BRK):
             area_r = area * rb
             if bonds.breaks(mt, ft, bond_critical_normal_stress[b] * area_r - fn_s * rb,
@@ -154,8 +154,9 @@ def variant(carry_normal=True, carry_tangential=True, float64=True, breakage=Tru
         if wp.static(SCAT):
             wp.atomic_add(force, i, f)
             wp.atomic_sub(force, j, f)
-            wp.atomic_add(torque, i, m + wp.cross(ci, f))
-            wp.atomic_add(torque, j, -m - wp.cross(cj, f))
+            t_i = m + wp.cross(ci, f)
+            wp.atomic_add(torque, i, t_i)
+            wp.atomic_add(torque, j, wp.cross(d, f) - t_i)
 
     return k
 
