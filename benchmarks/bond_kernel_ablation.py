@@ -12,7 +12,11 @@ Variants (each a diagnostic, physically wrong on purpose, never used by the engi
 normal force and twist moment taken as they are (no re-alignment with the new normal);
 ``no_carry_tangential`` the stored shear force and bending moment not projected/turned;
 ``no_carry`` neither; ``float32_kinematics`` relative motion from the float32 arrays; ``no_breakage``
-no breakage test; ``no_scatter`` forces not added to the spheres; ``bare`` all of these out.
+no breakage test; ``no_scatter`` forces not added to the spheres; ``bare`` all of these out;
+``unfused`` the reference compiled with Warp's default CPU flags (no FMA contraction across statements,
+SLP depth 4: the build of main before the third round; same physics, last-bit rounding differs).
+The default ``--warmup 300`` times the bed in free fall, every bond force exactly zero (as in
+``throughput.py``'s timed window); ``--warmup 5000`` times it landed, a third of the bonds loaded.
 
     python benchmarks/bond_kernel_ablation.py --n 10000
 
@@ -50,15 +54,18 @@ VARIANTS = {
     "no_breakage": dict(breakage=False),
     "no_scatter": dict(scatter=False),
     "bare": dict(carry_normal=False, carry_tangential=False, float64=False, breakage=False, scatter=False),
+    "unfused": dict(fused=False),
 }
 
 
 @functools.lru_cache(maxsize=None)
-def variant(carry_normal=True, carry_tangential=True, float64=True, breakage=True, scatter=True):
+def variant(carry_normal=True, carry_tangential=True, float64=True, breakage=True, scatter=True, fused=True):
     """The engine's scatter bond kernel (float64 kinematics, no damping), parts switched off at compile time."""
     CN, CT, F64, BRK, SCAT = carry_normal, carry_tangential, float64, breakage, scatter
 
-    @wp.kernel(enable_backward=False, module="unique", module_options=bonds._cpu_contracted_options())
+    options = bonds._cpu_contracted_options() if fused else {"cpu_compiler_flags": wp.config.cpu_compiler_flags}
+
+    @wp.kernel(enable_backward=False, module="unique", module_options=options)
     def k(bond_pairs: wp.array(dtype=wp.vec2i), bond_active: wp.array(dtype=wp.int32),
           bond_normal_force: wp.array(dtype=wp.vec3), bond_shear_force: wp.array(dtype=wp.vec3),
           bond_twist_moment: wp.array(dtype=wp.vec3), bond_bend_moment: wp.array(dtype=wp.vec3),
