@@ -24,7 +24,7 @@ a box whose middle is 9 deg from the target). The JSON names the sets and respon
 
     python benchmarks/calibration_strategies.py [--seeds 10] [--noise 0.25 2 5] [--jobs 2]
         [--responses tuning|heldout|all|NAME ...] [--strategies surrogate paper]
-        [--margin DEG] [--max-runs N]
+        [--margin DEG] [--max-runs N] [--shared-noise]
 """
 
 from __future__ import annotations
@@ -38,6 +38,7 @@ import statistics
 import sys
 import tempfile
 import time
+import zlib
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -74,9 +75,14 @@ def noise_free(shape: str, params: dict) -> float:
     return heldout_free(shape, params)
 
 
-def response(params: dict, seed: int, out_dir=None, *, shape: str, noise_sd: float) -> dict:
-    """The runner: noise-free surface + N(0, noise_sd), seeded by the run's seed."""
-    rng = np.random.default_rng(seed)
+def response(params: dict, seed: int, out_dir=None, *, shape: str, noise_sd: float, shared_noise: bool = False) -> dict:
+    """The runner: noise-free surface + N(0, noise_sd), seeded by the run's seed and (unless
+    shared_noise) the response's name. A study's run seeds follow from the study seed alone, so
+    with shared noise every response at one study seed draws the same noise sequence, and the
+    rates over 12 responses x 10 seeds rest on ~10 independent draws (measured: seed 1004 failed
+    verification on 10 of 12 responses at sd 2); per-response streams keep each study's noise the
+    same N(0, sd^2) and make the studies independent."""
+    rng = np.random.default_rng([seed] if shared_noise else [seed, zlib.crc32(shape.encode())])
     return {"angle_deg": noise_free(shape, params) + float(rng.normal(0.0, noise_sd)),
             "runner": "calibration_strategies (analytic, not DEM)"}
 
@@ -126,11 +132,11 @@ def tolerance_for(noise_sd: float, margin: float | None = None) -> float:
 
 
 def config(strategy: str, shape: str, noise_sd: float, seed: int, margin: float | None = None,
-           max_runs: int = 60) -> dict:
+           max_runs: int = 60, shared_noise: bool = False) -> dict:
     margin = margin_for(noise_sd, margin)
     data = {
         "runner": "calibration_strategies:response",
-        "runner_options": {"shape": shape, "noise_sd": noise_sd},
+        "runner_options": {"shape": shape, "noise_sd": noise_sd, "shared_noise": shared_noise},
         "study": {"name": f"{strategy}-{shape}-{noise_sd:g}-{seed}", "seed": seed},
         "materials": {"tea": {"density_kg_m3": 851.4, "shear_modulus_pa": 3.3e6, "poisson_ratio": 0.4},
                       "pvc": {"density_kg_m3": 1200.0, "shear_modulus_pa": 1.8e10, "poisson_ratio": 0.45}},
@@ -146,8 +152,8 @@ def config(strategy: str, shape: str, noise_sd: float, seed: int, margin: float 
     return data
 
 
-def one_study(job: tuple[str, str, float, int, float | None, int]) -> dict:
-    strategy, shape, noise_sd, seed, margin_given, max_runs = job
+def one_study(job: tuple[str, str, float, int, float | None, int, bool]) -> dict:
+    strategy, shape, noise_sd, seed, margin_given, max_runs, shared_noise = job
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from demcal.doe import equivalence_test
     from demcal.study.config import parse_study_config
@@ -155,7 +161,7 @@ def one_study(job: tuple[str, str, float, int, float | None, int]) -> dict:
 
     margin = margin_for(noise_sd, margin_given)
     tolerance = tolerance_for(noise_sd, margin_given)
-    cfg = parse_study_config(config(strategy, shape, noise_sd, seed, margin_given, max_runs))
+    cfg = parse_study_config(config(strategy, shape, noise_sd, seed, margin_given, max_runs, shared_noise))
     started = time.perf_counter()
     out: dict = {"strategy": strategy, "shape": shape, "noise_sd": noise_sd, "seed": seed}
     with tempfile.TemporaryDirectory() as tmp:
@@ -245,12 +251,15 @@ def main() -> None:
                          "tolerance is then half of it")
     ap.add_argument("--max-runs", type=int, default=60, help="the surrogate's strategy.max_runs (runs in all)")
     ap.add_argument("--first-seed", type=int, default=1000)
+    ap.add_argument("--shared-noise", action="store_true",
+                    help="every response at one study seed draws the same noise (the benchmark before 15 Dec 2026 "
+                         "evening); default: a noise stream per response, so the studies are independent")
     ap.add_argument("--progress", action="store_true", help="print each finished study as a JSON line on stderr")
     ap.add_argument("--rows", type=Path, default=None, help="also write every study's row to this JSON file")
     a = ap.parse_args()
     a.sets = [r for r in a.responses if r in RESPONSE_SETS]
     a.responses = list(dict.fromkeys(s for r in a.responses for s in RESPONSE_SETS.get(r, (r,))))
-    jobs = [(strategy, shape, noise, a.first_seed + i, a.margin, a.max_runs) for strategy in a.strategies for noise in a.noise
+    jobs = [(strategy, shape, noise, a.first_seed + i, a.margin, a.max_runs, a.shared_noise) for strategy in a.strategies for noise in a.noise
             for shape in a.responses for i in range(a.seeds)]
     started = time.perf_counter()
     load_start = list(os.getloadavg())
@@ -270,7 +279,7 @@ def main() -> None:
            "responses": a.responses,
            "tuning_set": [s for s in a.responses if s in TUNING], "heldout_set": [s for s in a.responses if s in HELDOUT],
            "seeds_per_response": a.seeds, "study_seeds": [a.first_seed, a.first_seed + a.seeds - 1],
-           "batch": 2, "surrogate_max_runs": a.max_runs, "margin_given_deg": a.margin, "results": results,
+           "batch": 2, "surrogate_max_runs": a.max_runs, "noise_streams": "shared" if a.shared_noise else "per response", "margin_given_deg": a.margin, "results": results,
            "wall_time_s": round(time.perf_counter() - started, 1),
            "date": time.strftime("%Y-%m-%d %H:%M"),
            "machine": {"python": platform.python_version(), "cpu_count": os.cpu_count(), "jobs": a.jobs,

@@ -103,7 +103,7 @@ class _FixedModel:
 
 
 def _strategy(max_runs: int = 60, verification_max_runs=None) -> Strategy:
-    verification = SimpleNamespace(alpha=ALPHA, runs=5, max_runs=verification_max_runs)
+    verification = SimpleNamespace(alpha=ALPHA, runs=5, max_runs=verification_max_runs, looks=4)
     cfg = SimpleNamespace(verification=verification, verification_test="equivalence")
     strategy = Strategy(SimpleNamespace(cfg=cfg), Options(max_runs=max_runs, batch=2))
     return strategy
@@ -122,7 +122,9 @@ def test_the_outlook_searches_on_where_search_pays():
     # chance of ending placed and verified, and the runs left allow it
     outlook = _outlook(32.8, 0.8, 2.0, left=40)
     assert outlook["more"] > 0 and outlook["later"] > outlook["now"] + 0.05
-    assert outlook["floor"] == 9  # a TOST at sd 2, +-2 deg, on target, 80 % power (Chow: 9 runs)
+    # a TOST at sd 2, +-2 deg, on target, 80 % power, each of 4 looks at Pocock's nominal 0.0178
+    # (planned 5, 10, 20, 30 runs): Chow's n = (z_0.9822 + z_0.9)^2 sd^2 / M^2 = (2.10 + 1.28)^2 = 11.4
+    assert outlook["floor"] == 12
 
 
 def test_the_balanced_stop_where_the_seed_sd_makes_search_useless():

@@ -159,12 +159,14 @@ class VerificationConfig(_Strict):
     `test`: "equivalence" (TOST: is the mean within target +- margin_deg, with confidence?) or
     "t-test" (the paper's: is a difference detectable?); default: the strategy's (paper: t-test,
     surrogate: equivalence). Both are computed and reported. Equivalence is sequential: it starts
-    with `runs` and adds runs up to `max_runs` while the CI is too wide to decide.
+    with `runs` and adds runs up to `max_runs` while the CI is too wide to decide, at most `looks`
+    looks, each at the nominal level that spends `alpha` over them (Pocock; demcal.doe.sequential).
     """
 
     runs: int = Field(default=5, ge=2, le=1000)
     max_runs: int | None = Field(default=None, ge=2, le=1000)  # default: runs (t-test), 30 (equivalence)
     alpha: float = Field(default=0.05, gt=0, lt=0.5)
+    looks: int = Field(default=4, ge=1, le=8)  # equivalence: looks at most (runs, 2 runs, 4 runs, ..., max_runs)
     test: Literal["equivalence", "t-test"] | None = None
     margin_deg: float | None = Field(default=None, gt=0, le=20)  # default: from target.replicates_deg, else 1.0
 

@@ -3,15 +3,16 @@
 Both tests are computed and stored: the paper's one-sample t-test (with `target.replicates_deg`
 also Welch's two-sample test) and the equivalence test (TOST) against target +- margin_deg with
 the 95 % CI of the mean. `verification.test` (default: the strategy's) decides `verified`.
-The equivalence test is sequential: `runs` first; while the (1 - 2 alpha) CI straddles a margin
+The equivalence test is sequential: `runs` first; while the (1 - 2 alpha') CI straddles a margin
 edge, more runs (as many as the normal approximation says the TOST needs at the observed sd and
-bias, at least one batch, at most doubling the runs per look) up to `max_runs` or the strategy's
-remaining budget.
+bias, at least one batch, at most doubling the runs before the last look) up to `max_runs` or the
+strategy's remaining budget, at most `verification.looks` looks. Every look tests at the same
+nominal level alpha' < alpha that spends alpha over the planned looks (Pocock's boundary,
+`demcal.doe.sequential`), so a set on the margin edge passes with chance alpha, not once per look.
 """
 
 from __future__ import annotations
 
-import math
 import warnings
 
 from demcal.study.core import StudyCore, StudyStopped
@@ -42,6 +43,7 @@ def run_verification(core: StudyCore, calibration: Calibration, *, budget: int |
                      batch: int = 1) -> VerificationRecord:
     from demcal.doe import (VerificationWarning, equivalence_runs_needed, equivalence_test, relative_error_percent,
                             verify_against_target)
+    from demcal.doe.sequential import SequentialPlan
 
     cfg = core.cfg
     target = cfg.target.value_deg
@@ -60,6 +62,12 @@ def run_verification(core: StudyCore, calibration: Calibration, *, budget: int |
                                   f"(verification.max_runs = {most})"))
         most = limit
         first = min(first, most)
+    plan = SequentialPlan.make(first, most, cfg.verification.looks if test == "equivalence" else 1, alpha)
+    nominal = plan.nominal_alpha
+    if plan.looks > 1:
+        decisions.append(Decision("error spending", nominal, (
+            f"at most {plan.looks} looks (planned at {', '.join(map(str, plan.sizes))} runs), each TOST at the nominal "
+            f"level {nominal:.4g} so that the chance any look passes a set on the margin edge is {alpha:g} (Pocock)")))
     params = calibration.params
     n = first
     looks: list[dict] = []
@@ -73,23 +81,21 @@ def run_verification(core: StudyCore, calibration: Calibration, *, budget: int |
                                field=f"stage.{STAGE}")
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", VerificationWarning)  # recorded as a decision below
-            tost = equivalence_test(values, target, margin, alpha=alpha)
+            tost = equivalence_test(values, target, margin, alpha=nominal)
         looks.append({"n": len(values), "mean": tost.mean, "ci_tost": list(tost.ci_tost), "p": tost.p,
-                      "decision": tost.decision})
-        if test != "equivalence" or tost.decision != "undecided" or n >= most or tost.warning:
+                      "nominal_alpha": nominal, "decision": tost.decision})
+        if (test != "equivalence" or tost.decision != "undecided" or n >= most or tost.warning
+                or len(looks) >= plan.looks):
             break
-        needed = equivalence_runs_needed(tost.sd, margin, bias=tost.mean - target, alpha=alpha)
-        # at most double the runs per look: the bias of a few runs is itself noisy (at 5 runs its
-        # se is sd / 2.2), and the TOST's need grows as 1 / (margin - |bias|)^2, so one look's
-        # bad luck would otherwise commit the study to 40 runs where 10-20 decide
-        step = max(batch, min(needed - len(values), len(values)))
-        step = int(math.ceil(step / batch) * batch)
-        new_n = min(most, n + step)
+        needed = equivalence_runs_needed(tost.sd, margin, bias=tost.mean - target, alpha=nominal)
+        new_n = plan.next_size(len(looks), len(values), tost.mean - target, tost.sd, margin, batch)
+        last = len(looks) + 1 >= plan.looks
         decisions.append(Decision("more verification runs", new_n, (
-            f"after {len(values)} runs the {100 * (1 - 2 * alpha):g} % CI {tost.ci_tost[0]:.3f}..{tost.ci_tost[1]:.3f} "
+            f"after {len(values)} runs the {100 * (1 - 2 * nominal):.4g} % CI {tost.ci_tost[0]:.3f}..{tost.ci_tost[1]:.3f} "
             f"deg straddles an edge of {target:g} +- {margin:g}: undecided; at sd {tost.sd:.3g} and mean "
             f"{tost.mean:.3f} the TOST needs about {needed} runs (80 % power): running {new_n} "
-            f"(at most twice the runs so far, at most {most})")))
+            + ("(the last look, at most " + str(most) + ")" if last else
+               f"(look {len(looks) + 1} of at most {plan.looks}: at most twice the runs so far, at most {most})"))))
         core.log(f"verification: {decisions[-1].reason}")
         n = new_n
     with warnings.catch_warnings():
@@ -104,13 +110,17 @@ def run_verification(core: StudyCore, calibration: Calibration, *, budget: int |
     t_reason = (f"{which}: p = {p_t:.3g} {'>' if t_agrees else '<='} {alpha}: the simulated angle "
                 f"{'does not differ' if t_agrees else 'differs'} significantly from the physical {target:g} deg "
                 f"(mean {ttest.mean:.3f} deg, relative error {ttest.relative_error_percent:.2f} %)")
-    level = 100 * (1 - 2 * alpha)
+    level = 100 * (1 - 2 * nominal)
+    spent = (f" (look {len(looks)} of at most {plan.looks}, each at the nominal level {nominal:.4g}: {alpha:g} "
+             "spent over the looks)") if plan.looks > 1 else ""
     e_reason = (f"equivalence test (TOST) against {target:g} +- {margin:g} deg, {len(values)} runs: mean "
-                f"{tost.mean:.3f} deg, 95 % CI {tost.ci95[0]:.3f}..{tost.ci95[1]:.3f}, {level:g} % CI "
-                f"{tost.ci_tost[0]:.3f}..{tost.ci_tost[1]:.3f}, p = {tost.p:.3g}: {tost.decision}")
+                f"{tost.mean:.3f} deg, 95 % CI {tost.ci95[0]:.3f}..{tost.ci95[1]:.3f}, {level:.4g} % CI "
+                f"{tost.ci_tost[0]:.3f}..{tost.ci_tost[1]:.3f}, p = {tost.p:.3g}{spent}: {tost.decision}")
     if tost.decision == "undecided":
-        more = equivalence_runs_needed(tost.sd, margin, bias=tost.mean - target, alpha=alpha)
-        e_reason += (f" (the CI is still too wide after {len(values)} runs, the most allowed; about {more} runs "
+        more = equivalence_runs_needed(tost.sd, margin, bias=tost.mean - target, alpha=nominal)
+        why = (f"after {len(values)} runs, the most allowed" if n >= most else
+               f"at the last of {plan.looks} looks (verification.looks)")
+        e_reason += (f" (the CI is still too wide {why}; about {more} runs "
                      f"would decide at sd {tost.sd:.3g}: raise verification.max_runs"
                      f"{' or strategy.max_runs' if budget is not None else ''})")
     if test == "equivalence":

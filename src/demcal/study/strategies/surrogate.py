@@ -581,8 +581,20 @@ class Strategy(_Strategy):
         cfg = self.cfg
         if cfg.verification_test != "equivalence":
             return cfg.verification.runs
-        needed = equivalence_runs_needed(noise_sd, verification_margin, bias=0.0, alpha=cfg.verification.alpha)
+        needed = equivalence_runs_needed(noise_sd, verification_margin, bias=0.0,
+                                         alpha=self._nominal_alpha(max(cfg.verification.runs, 30)))
         return int(min(self._verification_cap(), max(cfg.verification.runs, needed)))
+
+    def _nominal_alpha(self, runs: int) -> float:
+        """The level each look of the verification tests at, were it given `runs` runs at most
+        (`run_verification`'s plan: verification.looks looks spending verification.alpha)."""
+        from demcal.doe.sequential import SequentialPlan
+
+        v = self.cfg.verification
+        if self.cfg.verification_test != "equivalence":
+            return v.alpha
+        first = min(v.runs, max(2, runs))
+        return SequentialPlan.make(first, max(first, runs), v.looks, v.alpha).nominal_alpha
 
     def _outlook(self, model: Model, best: dict[str, Any], X: np.ndarray, y: np.ndarray, left: int, batch: int,
                  target: float, margin: float, verification_margin: float) -> dict[str, Any]:
@@ -600,7 +612,6 @@ class Strategy(_Strategy):
         goes on while some j costs less than stopping now: the budget is split between search and
         verification by the measured seed sd and the TOST's need, not by a fixed share."""
         cfg = self.cfg
-        alpha = cfg.verification.alpha
         cap = self._verification_cap()
         nodes = self._noise_nodes(model, X, y)
         floor = self._verification_floor(math.sqrt(float(np.median(nodes))), verification_margin)
@@ -617,9 +628,10 @@ class Strategy(_Strategy):
             for i, j in enumerate(horizon):
                 runs = min(max(left - j, 0), cap)
                 offset, spread = (mu - target, sd) if j == 0 else (0.0, 1.0 / math.sqrt(1.0 / sd**2 + j / var))
-                if equivalence:
-                    value[i] += success_probability(offset, spread, tau, runs, margin, verification_margin, alpha)
-                    verifying[i] += expected_verification_runs(offset, spread, tau, verification_margin, alpha,
+                if equivalence:  # each look at the nominal level of a verification given these runs
+                    level = self._nominal_alpha(runs)
+                    value[i] += success_probability(offset, spread, tau, runs, margin, verification_margin, level)
+                    verifying[i] += expected_verification_runs(offset, spread, tau, verification_margin, level,
                                                                min(first, runs), runs)
                 else:  # the t-test decides: the placement alone
                     value[i] += float(within(Posterior(np.array([offset]), np.array([spread])), 0.0, margin)[0])
@@ -793,7 +805,8 @@ class Strategy(_Strategy):
                      f"the +-{margin:g} deg placement margin): more runs may move it, or the ranges miss the target")
             gap = margin
         need = max(0.0, (z * noise_sd / gap) ** 2 - now)
-        verify = equivalence_runs_needed(noise_sd, verification_margin, bias=margin / 2, alpha=self.cfg.verification.alpha)
+        verify = equivalence_runs_needed(noise_sd, verification_margin, bias=margin / 2,
+                                         alpha=self._nominal_alpha(max(outlook["runs"], 30)))
         total = int(math.ceil(self._used + need + verify))
         return head + (f"; at the measured seed sd {noise_sd:.3g} deg about {int(math.ceil(need))} more runs near the "
                        f"candidate and {verify} verification runs would reach it: strategy.max_runs = {total} "
