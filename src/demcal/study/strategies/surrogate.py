@@ -12,7 +12,8 @@
    worker threads of a Dask cluster). The calibration candidate maximises the posterior
    probability P(|f(x) - target| < m) -- the stop rule's own quantity -- less a small preference
    for the prior (default the centre of the ranges) that picks one setting among the many on the
-   target contour: prior_weight * mean squared coded distance. (Minimising the expected squared
+   target contour: prior_weight * mean squared coded distance; a setting already run competes
+   without that penalty (keep_run_settings), so the candidate stays where its runs are. (Minimising the expected squared
    deviation (mu - target)^2 + sigma^2 instead, tried first, settles on a well-known setting that
    is off target rather than try an unknown one on it: its sigma^2 rewards what is known.) Each
    batch runs the candidate, a replicate of it while the seed noise has fewer than 2 degrees of
@@ -76,6 +77,7 @@ class Options(BaseModel):
     probability: float = Field(default=0.95, ge=0.5, lt=1)
     prior: dict[str, float] = Field(default_factory=dict)  # preferred values (actual units); default the middles
     prior_weight: float = Field(default=0.25, ge=0, le=1)  # probability a corner (vs the prior) must gain to be preferred
+    keep_run_settings: bool = True  # a setting already run needs no preference to stay the candidate
     kernel_nu: Literal[0.5, 1.5, 2.5] = 2.5
     trend: bool = False  # add a linear-trend kernel term beside the Matern one
     length_scale_bounds: tuple[float, float] = (0.3, 100.0)  # coded units (the box is 2 wide)
@@ -704,6 +706,13 @@ class Strategy(_Strategy):
                               options={"maxiter": 60})
             if result.fun < best_loss - 1e-12:
                 best_x, best_loss = self._embed(np.clip(result.x, -1.0, 1.0)[None, :])[0], float(result.fun)
+        observed = self._observed(model)
+        if self.options.keep_run_settings and len(observed):
+            # a setting already run is as good as the prior: its runs pin it down, and walking the
+            # candidate along the contour towards the prior would restart that each batch
+            kept = -log_within(model.posterior(observed), target, margin)
+            if float(np.min(kept)) <= best_loss:
+                best_x, best_loss = observed[int(np.argmin(kept))], float(np.min(kept))
         best_x = np.round(best_x, 6)
         post = model.posterior(best_x[None, :])
         mean, sd = float(post.mean[0]), float(post.sd[0])
