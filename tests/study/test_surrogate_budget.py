@@ -141,3 +141,36 @@ def test_the_search_never_eats_the_verification_floor():
     outlook = _outlook(32.8, 0.8, 2.0, left=12)
     assert outlook["more"] <= 12 - outlook["floor"]
     assert outlook["runs"] == 12
+
+
+class _SliceModel:
+    """A stand-in GP over one searched factor: the mean is given by a function of x, sd fixed;
+    X holds the settings already run."""
+
+    def __init__(self, mean, sd: float, X):
+        self.mean, self.sd, self.X = mean, sd, np.atleast_2d(np.asarray(X, dtype=float))
+
+    def posterior(self, Z) -> Posterior:
+        Z = np.atleast_2d(Z)
+        return Posterior(np.array([self.mean(z[0]) for z in Z]), np.full(len(Z), self.sd))
+
+
+def _one_factor(keep: bool) -> Strategy:
+    strategy = Strategy(SimpleNamespace(cfg=None), Options(max_runs=60, batch=2, keep_run_settings=keep))
+    strategy.names, strategy._search = ["a"], np.array([0])
+    return strategy
+
+
+def test_a_setting_already_run_stays_the_candidate():
+    target, margin = 32.62, 0.5
+    candidates = np.linspace(-1, 1, 41)[:, None]
+    prior = np.zeros(1)
+    flat = _SliceModel(lambda x: target, 0.2, [[0.6]])  # every setting on target, one run at 0.6
+    kept = _one_factor(True)._candidate(flat, candidates, target, margin, prior)
+    assert kept["x"][0] == pytest.approx(0.6)  # as likely on target as the prior's centre: stays
+    walked = _one_factor(False)._candidate(flat, candidates, target, margin, prior)
+    assert abs(walked["x"][0]) < 0.05  # without it the preference takes the centre
+    # a setting run but off target does not hold the candidate
+    off = _SliceModel(lambda x: target + (1.5 if abs(x - 0.6) < 1e-9 else 0.0), 0.2, [[0.6]])
+    moved = _one_factor(True)._candidate(off, candidates, target, margin, prior)
+    assert abs(moved["x"][0] - 0.6) > 0.05
