@@ -421,6 +421,12 @@ class Strategy(_Strategy):
                                f"verification's ~{outlook['expected_verification_runs']:.0f}, over that chance) now, "
                                f"{later}; after {self._used} runs")
                 break
+            if not ready:
+                # the floor rests on the measured seed sd: before replicates measure it, a GP of a
+                # dozen runs (most of them explained by the shape) inflates it by its REML
+                # correction n / (n - tr H) -- measured: 4.3 deg against a true ~2.4 after 14 runs,
+                # a floor of 53 runs, and a study stopped on "budget" at its first batch
+                reserve = min(reserve, cfg.verification.runs)
             room = left - reserve
             if room <= 0:
                 stop_kind = "budget"
@@ -616,7 +622,10 @@ class Strategy(_Strategy):
         cfg = self.cfg
         cap = self._verification_cap()
         nodes = self._noise_nodes(model, X, y)
-        floor = self._verification_floor(math.sqrt(float(np.median(nodes))), verification_margin)
+        # the floor at the learned seed sd itself: the nodes' spread (few degrees of freedom, the
+        # REML correction) belongs in S, where it is averaged, not in a hard reserve -- at 16 runs
+        # over 4 factors their median was 1.7x the learned sd and the floor took every run left
+        floor = self._verification_floor(math.sqrt(model.noise_var), verification_margin)
         equivalence = cfg.verification_test == "equivalence"
         horizon = list(range(0, max(0, left - floor) + 1, max(1, batch))) or [0]
         value = np.zeros(len(horizon))
