@@ -174,3 +174,17 @@ def test_a_setting_already_run_stays_the_candidate():
     off = _SliceModel(lambda x: target + (1.5 if abs(x - 0.6) < 1e-9 else 0.0), 0.2, [[0.6]])
     moved = _one_factor(True)._candidate(off, candidates, target, margin, prior)
     assert abs(moved["x"][0] - 0.6) > 0.05
+
+
+def test_the_floor_rests_on_the_learned_seed_sd_not_its_inflated_nodes():
+    # 14 runs whose GP leaves 3 residual degrees of freedom: the nodes (REML-corrected, chi-square
+    # quantiles) put the seed sd near 4.4 deg, a floor of ~60 runs; the floor takes the learned 2 deg
+    strategy = _strategy()
+    strategy._used = 14
+    model = _FixedModel(32.8, 0.8, 2.0**2, residual_df=3.0)
+    model.y = np.zeros(14)
+    empty = np.zeros((0, 1))
+    outlook = strategy._outlook(model, {"x": np.zeros(1)}, empty, np.zeros(0), 46, 2, 32.62, 1.0, 2.0)
+    assert float(np.median(outlook["noise_sd"])) > 3.5  # the nodes are wide, as they should be for S
+    assert outlook["floor"] == 12  # Chow at the learned sd (test above), not at the nodes' median
+    assert outlook["more"] > 0  # so the search goes on
