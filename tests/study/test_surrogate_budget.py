@@ -122,9 +122,10 @@ def test_the_outlook_searches_on_where_search_pays():
     # chance of ending placed and verified, and the runs left allow it
     outlook = _outlook(32.8, 0.8, 2.0, left=40)
     assert outlook["more"] > 0 and outlook["later"] > outlook["now"] + 0.05
-    # a TOST at sd 2, +-2 deg, on target, 80 % power, each of 4 looks at Pocock's nominal 0.0178
-    # (planned 5, 10, 20, 30 runs): Chow's n = (z_0.9822 + z_0.9)^2 sd^2 / M^2 = (2.10 + 1.28)^2 = 11.4
-    assert outlook["floor"] == 12
+    # a TOST on target, 80 % power, each of 4 looks at Pocock's nominal 0.0178 (planned 5, 10, 20,
+    # 30 runs), at the lowest plausible seed sd: 2 deg's 10 % quantile with 60 degrees of freedom,
+    # s^2 60 / chi2_{0.9, 60} = 4 x 0.806; Chow's n = (z_0.9822 + z_0.9)^2 sd^2 / M^2 = 11.4 x 0.806 = 9.2
+    assert outlook["floor"] == _chow_floor(2.0, 60.0, 2.0)
 
 
 def test_the_balanced_stop_where_the_seed_sd_makes_search_useless():
@@ -176,9 +177,18 @@ def test_a_setting_already_run_stays_the_candidate():
     assert abs(moved["x"][0] - 0.6) > 0.05
 
 
+def _chow_floor(sd: float, df: float, margin: float, nominal: float = 0.017763) -> int:
+    """Chow's TOST runs on target (80 % power) at the seed sd's 10 % posterior quantile, computed here."""
+    from scipy import stats
+
+    low = sd**2 * df / stats.chi2.ppf(0.9, df)
+    return max(5, math.ceil((stats.norm.ppf(1 - nominal) + stats.norm.ppf(0.9)) ** 2 * low / margin**2))
+
+
 def test_the_floor_rests_on_the_learned_seed_sd_not_its_inflated_nodes():
     # 14 runs whose GP leaves 3 residual degrees of freedom: the nodes (REML-corrected, chi-square
-    # quantiles) put the seed sd near 4.4 deg, a floor of ~60 runs; the floor takes the learned 2 deg
+    # quantiles) put the seed sd near 4.4 deg, a floor of ~60 runs; the floor takes the learned 2
+    # deg's plausible low end instead
     strategy = _strategy()
     strategy._used = 14
     model = _FixedModel(32.8, 0.8, 2.0**2, residual_df=3.0)
@@ -186,5 +196,5 @@ def test_the_floor_rests_on_the_learned_seed_sd_not_its_inflated_nodes():
     empty = np.zeros((0, 1))
     outlook = strategy._outlook(model, {"x": np.zeros(1)}, empty, np.zeros(0), 46, 2, 32.62, 1.0, 2.0)
     assert float(np.median(outlook["noise_sd"])) > 3.5  # the nodes are wide, as they should be for S
-    assert outlook["floor"] == 12  # Chow at the learned sd (test above), not at the nodes' median
+    assert outlook["floor"] == _chow_floor(2.0, 3.0, 2.0) < 12  # not at the nodes' median
     assert outlook["more"] > 0  # so the search goes on

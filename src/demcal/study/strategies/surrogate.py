@@ -573,6 +573,14 @@ class Strategy(_Strategy):
         unbiased = model.noise_var * len(model.y) / max(model.residual_df, 1.0)
         return [unbiased * df / float(stats.chi2.ppf(1.0 - p, df)) for p in NOISE_QUANTILES]
 
+    def _plausible_low_noise_var(self, model: Model, X: np.ndarray, y: np.ndarray) -> float:
+        """The 10 % quantile of the seed variance's posterior about the learned white noise s^2:
+        s^2 df / chi2_{0.9, df}, df = the residual or replicate degrees of freedom, whichever is more."""
+        df = max(model.residual_df, float(self._replicates(X, y)[1]))
+        if df < 1.0:
+            return model.noise_var
+        return model.noise_var * df / float(stats.chi2.ppf(0.9, df))
+
     def _verification_cap(self) -> int:
         """The most runs the verification may take (beside the strategy's budget)."""
         cfg = self.cfg
@@ -622,10 +630,12 @@ class Strategy(_Strategy):
         cfg = self.cfg
         cap = self._verification_cap()
         nodes = self._noise_nodes(model, X, y)
-        # the floor at the learned seed sd itself: the nodes' spread (few degrees of freedom, the
-        # REML correction) belongs in S, where it is averaged, not in a hard reserve -- at 16 runs
-        # over 4 factors their median was 1.7x the learned sd and the floor took every run left
-        floor = self._verification_floor(math.sqrt(model.noise_var), verification_margin)
+        # the floor, a hard reserve, at the lowest seed sd still plausible: the learned one's 10 %
+        # posterior quantile, s^2 df / chi2_{0.9, df}. The noise's uncertainty belongs in S, where it
+        # is averaged, not in the reserve: a floor at the nodes' median (1.7-2x the learned sd after
+        # 14-16 runs) or at the learned sd of two unlucky replicate pairs (4.1 deg, true ~2.4) took
+        # every run left and stopped the search at its first or second batch
+        floor = self._verification_floor(math.sqrt(self._plausible_low_noise_var(model, X, y)), verification_margin)
         equivalence = cfg.verification_test == "equivalence"
         horizon = list(range(0, max(0, left - floor) + 1, max(1, batch))) or [0]
         value = np.zeros(len(horizon))
