@@ -198,3 +198,16 @@ def test_the_floor_rests_on_the_learned_seed_sd_not_its_inflated_nodes():
     assert float(np.median(outlook["noise_sd"])) > 3.5  # the nodes are wide, as they should be for S
     assert outlook["floor"] == _chow_floor(2.0, 3.0, 2.0) < 12  # not at the nodes' median
     assert outlook["more"] > 0  # so the search goes on
+
+
+def test_a_seed_sd_measured_beforehand_pools_with_the_replicates():
+    X = np.array([[0.0], [0.0], [0.5], [0.5]])
+    y = np.array([33.26, 40.27, 31.04, 37.97])  # two replicate pairs 7 deg apart (the default study, measured)
+    alone = Strategy(SimpleNamespace(cfg=None), Options(max_runs=60))
+    ss, df = alone._replicates(X, y)
+    assert df == 2 and ss == pytest.approx((40.27 - 33.26) ** 2 / 2 + (37.97 - 31.04) ** 2 / 2)
+    informed = Strategy(SimpleNamespace(cfg=None), Options(max_runs=60, seed_sd_deg=2.4, seed_sd_df=27))
+    ss2, df2 = informed._replicates(X, y)
+    assert df2 == 29 and ss2 == pytest.approx(ss + 27 * 2.4**2)
+    # the noise ceiling (97.5 % limit) now rules out the 4+ deg the two pairs alone suggest
+    assert math.sqrt(informed._noise_ceiling(X, y)) < 4.0 < math.sqrt(ss / df)

@@ -78,6 +78,10 @@ class Options(BaseModel):
     prior: dict[str, float] = Field(default_factory=dict)  # preferred values (actual units); default the middles
     prior_weight: float = Field(default=0.25, ge=0, le=1)  # probability a corner (vs the prior) must gain to be preferred
     keep_run_settings: bool = True  # a setting already run needs no preference to stay the candidate
+    # a seed sd measured beforehand (e.g. benchmarks/repose_seeds.py: 10 seeds at one setting) and its
+    # degrees of freedom (runs - 1 per setting): pooled with the study's own replicates
+    seed_sd_deg: float | None = Field(default=None, gt=0, le=30)
+    seed_sd_df: int = Field(default=9, ge=1, le=10000)
     kernel_nu: Literal[0.5, 1.5, 2.5] = 2.5
     trend: bool = False  # add a linear-trend kernel term beside the Matern one
     length_scale_bounds: tuple[float, float] = (0.3, 100.0)  # coded units (the box is 2 wide)
@@ -522,14 +526,18 @@ class Strategy(_Strategy):
         self.core.store.set_meta("surrogate_batch", batch)
         return batch
 
-    @staticmethod
-    def _replicates(X: np.ndarray, y: np.ndarray) -> tuple[float, int]:
-        """(pooled within-point sum of squares, its degrees of freedom) over repeated settings."""
+    def _replicates(self, X: np.ndarray, y: np.ndarray) -> tuple[float, int]:
+        """(pooled within-point sum of squares, its degrees of freedom) over repeated settings, and
+        the seed sd measured beforehand (`seed_sd_deg`, `seed_sd_df`) as that many more."""
         groups: dict[tuple, list[float]] = {}
         for row, value in zip(X, y):
             groups.setdefault(tuple(np.round(row, 9)), []).append(float(value))
         ss = sum(float(np.sum((np.array(v) - np.mean(v)) ** 2)) for v in groups.values() if len(v) > 1)
-        return ss, sum(len(v) - 1 for v in groups.values() if len(v) > 1)
+        df = sum(len(v) - 1 for v in groups.values() if len(v) > 1)
+        if self.options.seed_sd_deg is not None:  # s^2 df of the earlier measurement
+            ss += self.options.seed_sd_df * self.options.seed_sd_deg**2
+            df += self.options.seed_sd_df
+        return ss, df
 
     def _noise_floor(self, X: np.ndarray, y: np.ndarray) -> float:
         """A lower limit of the seed variance from repeated settings (0 without replicates): the
