@@ -93,7 +93,9 @@ def run_verification(core: StudyCore, calibration: Calibration, *, budget: int |
         decisions.append(Decision("more verification runs", new_n, (
             f"after {len(values)} runs the {100 * (1 - 2 * nominal):.4g} % CI {tost.ci_tost[0]:.3f}..{tost.ci_tost[1]:.3f} "
             f"deg straddles an edge of {target:g} +- {margin:g}: undecided; at sd {tost.sd:.3g} and mean "
-            f"{tost.mean:.3f} the TOST needs about {needed} runs (80 % power): running {new_n} "
+            f"{tost.mean:.3f} " + (f"the TOST needs about {needed} runs (80 % power)" if needed < 10**9 else
+                                   "the mean lies outside the margin (only more runs can say whether it truly does)")
+            + f": running {new_n} "
             + ("(the last look, at most " + str(most) + ")" if last else
                f"(look {len(looks) + 1} of at most {plan.looks}: at most twice the runs so far, at most {most})"))))
         core.log(f"verification: {decisions[-1].reason}")
@@ -120,9 +122,12 @@ def run_verification(core: StudyCore, calibration: Calibration, *, budget: int |
         more = equivalence_runs_needed(tost.sd, margin, bias=tost.mean - target, alpha=nominal)
         why = (f"after {len(values)} runs, the most allowed" if n >= most else
                f"at the last of {plan.looks} looks (verification.looks)")
-        e_reason += (f" (the CI is still too wide {why}; about {more} runs "
-                     f"would decide at sd {tost.sd:.3g}: raise verification.max_runs"
-                     f"{' or strategy.max_runs' if budget is not None else ''})")
+        if more < 10**9:
+            e_reason += (f" (the CI is still too wide {why}; about {more} runs would decide at sd {tost.sd:.3g}: "
+                         f"raise verification.max_runs{' or strategy.max_runs' if budget is not None else ''})")
+        else:  # no number of runs is expected to pass: the set itself is off
+            e_reason += (f" (the CI is still too wide {why}, and its mean lies outside the margin: more runs are "
+                         "not expected to pass; the calibrated set is off target)")
     if test == "equivalence":
         verified = tost.equivalent
         reason = e_reason + f"; the paper's {which} is reported beside it (p = {p_t:.3g})"
