@@ -259,6 +259,9 @@ def equivalence_test(values, target: float, margin: float, alpha: float = 0.05) 
                              ci95=(mean - half95, mean + half95), warning=warning)
 
 
+NEVER_ENOUGH_RUNS = 10**9  # what `equivalence_runs_needed` returns when the mean lies outside the margin
+
+
 def equivalence_runs_needed(sd: float, margin: float, bias: float = 0.0, alpha: float = 0.05,
                             power: float = 0.8) -> int:
     """Runs a TOST needs to pass with probability `power` at a true difference `bias` (normal
@@ -266,6 +269,6 @@ def equivalence_runs_needed(sd: float, margin: float, bias: float = 0.0, alpha: 
     n = ((z_{1-alpha} + z_{1-beta/2})^2 if bias = 0 else (z_{1-alpha} + z_{1-beta})^2) sd^2 / (margin - |bias|)^2."""
     gap = margin - abs(bias)
     if gap <= 0:
-        return 10**9  # never: the mean is outside the margin
+        return NEVER_ENOUGH_RUNS  # never: the mean is outside the margin
     z_beta = stats.norm.ppf(1 - (1 - power) / 2) if bias == 0 else stats.norm.ppf(power)
     return max(2, int(np.ceil(((stats.norm.ppf(1 - alpha) + z_beta) * sd / gap) ** 2)))

@@ -44,6 +44,7 @@ def run_verification(core: StudyCore, calibration: Calibration, *, budget: int |
     from demcal.doe import (VerificationWarning, equivalence_runs_needed, equivalence_test, relative_error_percent,
                             verify_against_target)
     from demcal.doe.sequential import SequentialPlan
+    from demcal.doe.verify import NEVER_ENOUGH_RUNS
 
     cfg = core.cfg
     target = cfg.target.value_deg
@@ -93,7 +94,7 @@ def run_verification(core: StudyCore, calibration: Calibration, *, budget: int |
         decisions.append(Decision("more verification runs", new_n, (
             f"after {len(values)} runs the {100 * (1 - 2 * nominal):.4g} % CI {tost.ci_tost[0]:.3f}..{tost.ci_tost[1]:.3f} "
             f"deg straddles an edge of {target:g} +- {margin:g}: undecided; at sd {tost.sd:.3g} and mean "
-            f"{tost.mean:.3f} " + (f"the TOST needs about {needed} runs (80 % power)" if needed < 10**9 else
+            f"{tost.mean:.3f} " + (f"the TOST needs about {needed} runs (80 % power)" if needed < NEVER_ENOUGH_RUNS else
                                    "the mean lies outside the margin (only more runs can say whether it truly does)")
             + f": running {new_n} "
             + ("(the last look, at most " + str(most) + ")" if last else
@@ -122,7 +123,7 @@ def run_verification(core: StudyCore, calibration: Calibration, *, budget: int |
         more = equivalence_runs_needed(tost.sd, margin, bias=tost.mean - target, alpha=nominal)
         why = (f"after {len(values)} runs, the most allowed" if n >= most else
                f"at the last of {plan.looks} looks (verification.looks)")
-        if more < 10**9:
+        if more < NEVER_ENOUGH_RUNS:
             e_reason += (f" (the CI is still too wide {why}; about {more} runs would decide at sd {tost.sd:.3g}: "
                          f"raise verification.max_runs{' or strategy.max_runs' if budget is not None else ''})")
         else:  # no number of runs is expected to pass: the set itself is off

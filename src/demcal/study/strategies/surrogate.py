@@ -13,9 +13,10 @@
    probability P(|f(x) - target| < m) -- the stop rule's own quantity -- less a small preference
    for the prior (default the centre of the ranges) that picks one setting among the many on the
    target contour: prior_weight * mean squared coded distance; a setting already run competes
-   without that penalty (keep_run_settings), so the candidate stays where its runs are. (Minimising the expected squared
-   deviation (mu - target)^2 + sigma^2 instead, tried first, settles on a well-known setting that
-   is off target rather than try an unknown one on it: its sigma^2 rewards what is known.) Each
+   without that penalty (keep_run_settings), so the candidate stays where its runs are.
+   (Minimising the expected squared deviation (mu - target)^2 + sigma^2 instead, tried first,
+   settles on a well-known setting that is off target rather than try an unknown one on it: its
+   sigma^2 rewards what is known.) Each
    batch runs the candidate, a replicate of it while the seed noise has fewer than 2 degrees of
    freedom, then the points that most reduce the posterior variance at the candidate (half the
    weight) and at the settings next most likely on the target contour (the other half), the GP
@@ -643,7 +644,8 @@ class Strategy(_Strategy):
         # is averaged, not in the reserve: a floor at the nodes' median (1.7-2x the learned sd after
         # 14-16 runs) or at the learned sd of two unlucky replicate pairs (4.1 deg, true ~2.4) took
         # every run left and stopped the search at its first or second batch
-        floor = self._verification_floor(math.sqrt(self._plausible_low_noise_var(model, X, y)), verification_margin)
+        low_sd = math.sqrt(self._plausible_low_noise_var(model, X, y))
+        floor = self._verification_floor(low_sd, verification_margin)
         equivalence = cfg.verification_test == "equivalence"
         horizon = list(range(0, max(0, left - floor) + 1, max(1, batch))) or [0]
         value = np.zeros(len(horizon))
