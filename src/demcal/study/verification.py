@@ -40,7 +40,7 @@ def fresh_seeds(core: StudyCore, n: int) -> dict[tuple[int, int], int]:
 
 
 def run_verification(core: StudyCore, calibration: Calibration, *, budget: int | None = None,
-                     batch: int = 1) -> VerificationRecord:
+                     batch: int = 1, first_look: int | None = None) -> VerificationRecord:
     from demcal.doe import (VerificationWarning, equivalence_runs_needed, equivalence_test, relative_error_percent,
                             verify_against_target)
     from demcal.doe.sequential import SequentialPlan
@@ -56,6 +56,13 @@ def run_verification(core: StudyCore, calibration: Calibration, *, budget: int |
     if test == "equivalence" and cfg.verification.max_runs is None and budget is not None:
         most = max(first, budget)  # no limit of its own: whatever the strategy's budget leaves
     decisions: list[Decision] = [Decision("equivalence margin", margin, f"+-{margin:g} deg: {cfg.margin_source()}")]
+    if test == "equivalence" and first_look is not None and first_look > first:
+        # sized by the strategy from the seed noise it measured, before any verification run
+        decisions.append(Decision("first look", int(first_look), (
+            f"{int(first_look)} runs before the first look, not verification.runs = {first}: at the seed sd the "
+            "strategy measured, a TOST of fewer runs would pass even a set right on the target less than 80 % of the "
+            "time, so an earlier look would spend error with little power")))
+        first = int(min(first_look, most))
     if budget is not None and budget < most:
         limit = max(budget, min(2, most))
         decisions.append(Decision("verification budget", limit,

@@ -57,6 +57,13 @@ class Strategy:
         """Runs the strategy's budget leaves for verification (None: no limit of its own)."""
         return None
 
+    def verification_first_look(self) -> int | None:
+        """Runs at the sequential verification's first look, planned from what the strategy measured
+        before the verification began (None: verification.runs). A look sized from the seed noise
+        the search measured cannot pass a set it could never confirm, so it does not spend error on
+        a look with no power; the size is fixed before any verification run, so the test stays valid."""
+        return None
+
 
 _NAME = re.compile(r"^[a-z][a-z0-9_]*$")
 

@@ -278,6 +278,7 @@ class Strategy(_Strategy):
     def __init__(self, core, options: Options):
         super().__init__(core, options)
         self._used = 0
+        self._first_look: int | None = None
 
     # --- config checks (before any run) ---------------------------------------------------------
 
@@ -318,6 +319,11 @@ class Strategy(_Strategy):
 
     def verification_budget(self) -> int | None:
         return max(0, self.options.max_runs - self._used)
+
+    def verification_first_look(self) -> int | None:
+        """The verification floor at the end of the search: what a TOST needs at 80 % power for a
+        set on the target at the lowest seed sd still plausible (the learned one's 10 % quantile)."""
+        return self._first_look
 
     # --- the calibration --------------------------------------------------------------------------
 
@@ -456,6 +462,8 @@ class Strategy(_Strategy):
             self._save(sequence, iterations, decisions, None, status="running")
             core.log(f"surrogate: batch {len(iterations)} ({len(points)} runs, {self._used} used): candidate "
                      f"{best['mean']:.3f} +- {best['sd']:.3f} deg, P = {best['probability']:.3f}, seed sd {noise_sd:.3g}")
+        # the verification's first look: the floor, once replicates have measured the seed sd
+        self._first_look = int(min(reserve, max(left, 0))) if measured else None
         calibrated = {**fixed, **self._actual(best["x"])}
         calibrated = {n: calibrated[n] for n in names}
         contour = self._contour_ranges(model, candidates, target, margin)
@@ -610,15 +618,16 @@ class Strategy(_Strategy):
                                          alpha=self._nominal_alpha(max(cfg.verification.runs, 30)))
         return int(min(self._verification_cap(), max(cfg.verification.runs, needed)))
 
-    def _nominal_alpha(self, runs: int) -> float:
-        """The level each look of the verification tests at, were it given `runs` runs at most
-        (`run_verification`'s plan: verification.looks looks spending verification.alpha)."""
+    def _nominal_alpha(self, runs: int, first_look: int | None = None) -> float:
+        """The level each look of the verification tests at, were it given `runs` runs at most and
+        its first look at `first_look` runs (default verification.runs): `run_verification`'s plan,
+        verification.looks looks spending verification.alpha."""
         from demcal.doe.sequential import SequentialPlan
 
         v = self.cfg.verification
         if self.cfg.verification_test != "equivalence":
             return v.alpha
-        first = min(v.runs, max(2, runs))
+        first = min(max(v.runs, first_look or 0), max(2, runs))
         return SequentialPlan.make(first, max(first, runs), v.looks, v.alpha).nominal_alpha
 
     def _outlook(self, model: Model, best: dict[str, Any], X: np.ndarray, y: np.ndarray, left: int, batch: int,
@@ -651,7 +660,7 @@ class Strategy(_Strategy):
         value = np.zeros(len(horizon))
         verifying = np.zeros(len(horizon))
         x = best["x"][None, :]
-        first = cfg.verification.runs
+        first = max(cfg.verification.runs, floor) if equivalence else cfg.verification.runs  # the first look
         for var in nodes:
             fixed = model if len(nodes) == 1 else model.with_noise(var)
             post = fixed.posterior(x)
@@ -660,7 +669,7 @@ class Strategy(_Strategy):
                 runs = min(max(left - j, 0), cap)
                 offset, spread = (mu - target, sd) if j == 0 else (0.0, 1.0 / math.sqrt(1.0 / sd**2 + j / var))
                 if equivalence:  # each look at the nominal level of a verification given these runs
-                    level = self._nominal_alpha(runs)
+                    level = self._nominal_alpha(runs, first)
                     value[i] += success_probability(offset, spread, tau, runs, margin, verification_margin, level)
                     verifying[i] += expected_verification_runs(offset, spread, tau, verification_margin, level,
                                                                min(first, runs), runs)
