@@ -137,3 +137,35 @@ def test_identical_verification_values_are_a_clear_decision_not_a_p_of_zero(tmp_
     verified = next(d for d in decisions if d["what"] == "verified")
     assert verified["reason"].startswith("not verified: all 5 verification values are identical")
     assert result.verified is False
+
+
+def test_the_strategy_can_plan_the_first_look_and_the_looks(tmp_path):
+    # a strategy that measured the seed noise may put the first look where a TOST has power, or ask
+    # for one look at every run it leaves; the plan (looks and their error spending) follows, and a
+    # first look below verification.runs is ignored
+    from demcal.doe.sequential import SequentialPlan
+    from demcal.study.config import parse_study_config
+    from demcal.study.core import StudyCore
+    from demcal.study.executors import InlineExecutor
+    from demcal.study.records import Calibration, VerificationDesign
+    from demcal.study.verification import run_verification
+
+    noisy = {**PLANTED, "noise_sd": 1.0}
+    cfg = parse_study_config(study_dict(runner_options=noisy, verification={
+        "test": "equivalence", "margin_deg": 1.5, "runs": 5, "max_runs": 40}))
+    calibration = Calibration(params=cfg.middle_levels(), calibrated=(), predicted_deg=None)
+    cases = [(VerificationDesign(12, 4, "sized"), 12, 4), (VerificationDesign(3, 4, "small"), 5, 4), (None, 5, 4),
+             (VerificationDesign(12, 1, "one look"), 30, 1)]
+    for i, (design, first, looks) in enumerate(cases):
+        core = StudyCore(cfg, tmp_path / f"s{i}", InlineExecutor())
+        record = run_verification(core, calibration, design=design, budget=30)
+        stage = core.store.stage("verification")
+        core.store.close()
+        assert stage["looks"][0]["n"] == first
+        plan = SequentialPlan.make(first, 30, looks, 0.05)
+        assert stage["looks"][0]["nominal_alpha"] == pytest.approx(plan.nominal_alpha)
+        assert (looks == 1) == (len(stage["looks"]) == 1 and plan.nominal_alpha == 0.05)
+        named = {d["what"]: d["value"] for d in stage["decisions"]}
+        assert named.get("first look") == (12 if design is not None and design.first == 12 and looks > 1 else None)
+        assert named.get("looks") == (1 if looks == 1 else None)
+        assert first <= len(record.values_deg) <= 30

@@ -211,3 +211,40 @@ def test_a_seed_sd_measured_beforehand_pools_with_the_replicates():
     assert df2 == 29 and ss2 == pytest.approx(ss + 27 * 2.4**2)
     # the noise ceiling (97.5 % limit) now rules out the 4+ deg the two pairs alone suggest
     assert math.sqrt(informed._noise_ceiling(X, y)) < 4.0 < math.sqrt(ss / df)
+
+
+def _sequential_pass(offsets, noise_sd: float, margin: float, plan, rng) -> float:
+    """Monte Carlo of a sequential TOST, by hand: looks at plan.sizes (cumulative runs), each a TOST
+    at plan.nominal_alpha on the runs so far; it passes at the first look whose CI lies within
+    +-margin and stops at the first whose CI lies wholly outside."""
+    passed = 0
+    for offset in offsets:
+        draws = rng.normal(offset, noise_sd, plan.most)
+        for n in plan.sizes:
+            mean, s = draws[:n].mean(), draws[:n].std(ddof=1)
+            half = stats.t.ppf(1 - plan.nominal_alpha, n - 1) * s / math.sqrt(n)
+            if -margin < mean - half and mean + half < margin:
+                passed += 1
+                break
+            if mean + half < -margin or mean - half > margin:
+                break
+    return passed / len(offsets)
+
+
+def test_one_look_where_the_sequential_plan_would_take_most_runs_anyway():
+    from demcal.doe.sequential import SequentialPlan
+
+    # seed sd 2, +-1.6 deg, 24 runs left, the set 0.08 off with posterior sd 0.5: the sequential
+    # plan would take most of the 24 anyway, so the verification is one look at all of them ...
+    noisy = _outlook(32.7, 0.5, 2.0, left=24, margin=1.6)
+    assert noisy["one_look"] and noisy["expected_verification_runs"] == 24
+    # ... which passes such sets more often than looks from the floor would (by hand, 3000 studies)
+    rng = np.random.default_rng(11)
+    offsets = rng.normal(0.08, 0.5, 3000)
+    single = _sequential_pass(offsets, 2.0, 1.6, SequentialPlan.make(24, 24, 1, ALPHA), rng)
+    looks = _sequential_pass(offsets, 2.0, 1.6, SequentialPlan.make(noisy["floor"], 24, 4, ALPHA), rng)
+    assert single > looks + 0.015
+    # a quiet model (seed sd 0.25, +-0.5 deg): the first look at 5 runs usually decides, so the
+    # sequential plan stays (it saves most of the 30 runs left)
+    quiet = _outlook(32.65, 0.08, 0.25, left=30, margin=0.5)
+    assert not quiet["one_look"] and quiet["expected_verification_runs"] < 10

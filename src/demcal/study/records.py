@@ -92,6 +92,16 @@ class ScreeningRecord:
 
 
 @dataclass(frozen=True)
+class VerificationDesign:
+    """How a strategy asks the sequential verification to be run, fixed before its first run from
+    what the strategy measured: the runs at the first look and the most looks (1: a single TOST)."""
+
+    first: int
+    looks: int
+    reason: str
+
+
+@dataclass(frozen=True)
 class Calibration:
     """A strategy's answer: the calibrated set (every factor), how it was found, how sure it is."""
 

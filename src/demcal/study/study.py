@@ -84,7 +84,7 @@ class Study(StudyCore):
         calibration = self.strategy.calibrate()
         verification = run_verification(self, calibration, budget=self.strategy.verification_budget(),
                                         batch=max(1, int(store.meta("surrogate_batch") or self.executor.width)),
-                                        first_look=self.strategy.verification_first_look())
+                                        design=self.strategy.verification_design())
         result = StudyResult(self.dir, cfg.strategy_name, calibration.params, calibration.calibrated,
                              verification.summary(), tuple(store.stages()), calibration, verification)
         store.set_meta("calibrated", calibration.params)

@@ -6,7 +6,9 @@ the 95 % CI of the mean. `verification.test` (default: the strategy's) decides `
 The equivalence test is sequential: `runs` first; while the (1 - 2 alpha') CI straddles a margin
 edge, more runs (as many as the normal approximation says the TOST needs at the observed sd and
 bias, at least one batch, at most doubling the runs before the last look) up to `max_runs` or the
-strategy's remaining budget, at most `verification.looks` looks. Every look tests at the same
+strategy's remaining budget, at most `verification.looks` looks. A strategy that measured the
+seed noise may plan the first look's size and the number of looks before the first run
+(`Strategy.verification_design`). Every look tests at the same
 nominal level alpha' < alpha that spends alpha over the planned looks (Pocock's boundary,
 `demcal.doe.sequential`), so a set on the margin edge passes with chance alpha, not once per look.
 """
@@ -16,7 +18,7 @@ from __future__ import annotations
 import warnings
 
 from demcal.study.core import StudyCore, StudyStopped
-from demcal.study.records import Calibration, DesignPoint, VerificationRecord, jsonable
+from demcal.study.records import Calibration, DesignPoint, VerificationDesign, VerificationRecord, jsonable
 from demcal.study.stages import Decision
 
 STAGE = "verification"
@@ -40,7 +42,7 @@ def fresh_seeds(core: StudyCore, n: int) -> dict[tuple[int, int], int]:
 
 
 def run_verification(core: StudyCore, calibration: Calibration, *, budget: int | None = None,
-                     batch: int = 1, first_look: int | None = None) -> VerificationRecord:
+                     batch: int = 1, design: VerificationDesign | None = None) -> VerificationRecord:
     from demcal.doe import (VerificationWarning, equivalence_runs_needed, equivalence_test, relative_error_percent,
                             verify_against_target)
     from demcal.doe.sequential import SequentialPlan
@@ -56,13 +58,16 @@ def run_verification(core: StudyCore, calibration: Calibration, *, budget: int |
     if test == "equivalence" and cfg.verification.max_runs is None and budget is not None:
         most = max(first, budget)  # no limit of its own: whatever the strategy's budget leaves
     decisions: list[Decision] = [Decision("equivalence margin", margin, f"+-{margin:g} deg: {cfg.margin_source()}")]
-    if test == "equivalence" and first_look is not None and first_look > first:
-        # sized by the strategy from the seed noise it measured, before any verification run
-        decisions.append(Decision("first look", int(first_look), (
-            f"{int(first_look)} runs before the first look, not verification.runs = {first}: at the seed sd the "
-            "strategy measured, a TOST of fewer runs would pass even a set right on the target less than 80 % of the "
-            "time, so an earlier look would spend error with little power")))
-        first = int(min(first_look, most))
+    n_looks = cfg.verification.looks if test == "equivalence" else 1
+    if test == "equivalence" and design is not None:
+        # planned by the strategy from what it measured, before any verification run
+        if design.looks < n_looks:
+            decisions.append(Decision("looks", int(design.looks), design.reason))
+            n_looks = int(design.looks)
+        if design.first > first:
+            if n_looks > 1:
+                decisions.append(Decision("first look", int(design.first), design.reason))
+            first = int(min(design.first, most))
     if budget is not None and budget < most:
         limit = max(budget, min(2, most))
         decisions.append(Decision("verification budget", limit,
@@ -70,7 +75,9 @@ def run_verification(core: StudyCore, calibration: Calibration, *, budget: int |
                                   f"(verification.max_runs = {most})"))
         most = limit
         first = min(first, most)
-    plan = SequentialPlan.make(first, most, cfg.verification.looks if test == "equivalence" else 1, alpha)
+    if n_looks == 1 and design is not None and test == "equivalence":
+        first = most  # one look: at every run the verification may take
+    plan = SequentialPlan.make(first, most, n_looks, alpha)
     nominal = plan.nominal_alpha
     if plan.looks > 1:
         decisions.append(Decision("error spending", nominal, (

@@ -57,11 +57,12 @@ class Strategy:
         """Runs the strategy's budget leaves for verification (None: no limit of its own)."""
         return None
 
-    def verification_first_look(self) -> int | None:
-        """Runs at the sequential verification's first look, planned from what the strategy measured
-        before the verification began (None: verification.runs). A look sized from the seed noise
-        the search measured cannot pass a set it could never confirm, so it does not spend error on
-        a look with no power; the size is fixed before any verification run, so the test stays valid."""
+    def verification_design(self) -> "VerificationDesign | None":
+        """The verification's first look and number of looks, planned from what the strategy
+        measured before the verification began (None: verification.runs and verification.looks).
+        A first look sized from the seed noise the search measured does not spend error on a look
+        with little power, and one look at every run left is the most powerful test those runs
+        allow; fixed before any verification run, either keeps the test valid."""
         return None
 
 

@@ -50,7 +50,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from scipy import stats
 
 from demcal.errors import DemcalError
-from demcal.study.records import Calibration, DesignPoint, PointResult
+from demcal.study.records import Calibration, DesignPoint, PointResult, VerificationDesign
 from demcal.study.screening import run_screening
 from demcal.study.stages import Decision
 from demcal.study.strategies import Strategy as _Strategy
@@ -126,6 +126,11 @@ def log_within(post: Posterior, target: float, margin: float) -> np.ndarray:
 
 # --- the chance that the budget left ends verified and within the placement margin ---------------
 
+# the verification is one look at every run left where the sequential plan expects to take at least
+# this share of them anyway: its early looks would save few runs and cost power (Pocock's nominal
+# level at 3-4 looks is ~0.02 against 0.05; Monte Carlo at sd 2, +-1.6 deg, 24 runs, the set's
+# offset ~N(0, 0.5): pass 0.855 with one look, 0.817 from a first look at 11 runs, 0.782 from 5)
+ONE_LOOK_SHARE = 2.0 / 3.0
 # the cheapest split may stop the search short of `probability`, never below this share of it
 # unless no further search can raise the chance at all (tuning set, sd 2, +-2 deg, 10 seeds: the
 # cheapest split alone stopped at S ~ 0.75, 42 runs, 0.8 of the sets within +-1 deg)
@@ -278,7 +283,7 @@ class Strategy(_Strategy):
     def __init__(self, core, options: Options):
         super().__init__(core, options)
         self._used = 0
-        self._first_look: int | None = None
+        self._design: VerificationDesign | None = None
 
     # --- config checks (before any run) ---------------------------------------------------------
 
@@ -320,10 +325,11 @@ class Strategy(_Strategy):
     def verification_budget(self) -> int | None:
         return max(0, self.options.max_runs - self._used)
 
-    def verification_first_look(self) -> int | None:
-        """The verification floor at the end of the search: what a TOST needs at 80 % power for a
-        set on the target at the lowest seed sd still plausible (the learned one's 10 % quantile)."""
-        return self._first_look
+    def verification_design(self) -> VerificationDesign | None:
+        """Planned at the end of the search: the first look at the verification floor (what a TOST
+        needs at 80 % power for a set on the target at the lowest seed sd still plausible), and one
+        look at every run left where the sequential plan is expected to take most of them anyway."""
+        return self._design
 
     # --- the calibration --------------------------------------------------------------------------
 
@@ -462,8 +468,8 @@ class Strategy(_Strategy):
             self._save(sequence, iterations, decisions, None, status="running")
             core.log(f"surrogate: batch {len(iterations)} ({len(points)} runs, {self._used} used): candidate "
                      f"{best['mean']:.3f} +- {best['sd']:.3f} deg, P = {best['probability']:.3f}, seed sd {noise_sd:.3g}")
-        # the verification's first look: the floor, once replicates have measured the seed sd
-        self._first_look = int(min(reserve, max(left, 0))) if measured else None
+        # (a target out of the box's reach keeps the default looks: their first can end a hopeless verification)
+        self._design = self._verification_design(outlook, left) if measured and stop_kind != "unreachable" else None
         calibrated = {**fixed, **self._actual(best["x"])}
         calibrated = {n: calibrated[n] for n in names}
         contour = self._contour_ranges(model, candidates, target, margin)
@@ -618,6 +624,24 @@ class Strategy(_Strategy):
                                          alpha=self._nominal_alpha(max(cfg.verification.runs, 30)))
         return int(min(self._verification_cap(), max(cfg.verification.runs, needed)))
 
+    def _verification_design(self, outlook: dict[str, Any], left: int) -> VerificationDesign | None:
+        """The verification's plan from the last outlook (seed sd measured by replicates)."""
+        if self.cfg.verification_test != "equivalence" or left <= 0:
+            return None
+        first = int(min(max(self.cfg.verification.runs, outlook["floor"]), left))
+        if outlook["one_look"]:
+            return VerificationDesign(first=int(outlook["runs"]), looks=1, reason=(
+                f"one look at all {outlook['runs']} runs left: at the seed sd the search measured and the set's "
+                f"posterior, the sequential TOST is expected to take ~{outlook['expected_verification_runs_sequential']:.0f} "
+                f"of them anyway (at least {ONE_LOOK_SHARE:.0%}), so its earlier looks would save few runs and cost "
+                f"power (a single TOST at alpha = {self.cfg.verification.alpha:g} instead of every look at a smaller "
+                "nominal level)"))
+        return VerificationDesign(first=first, looks=self.cfg.verification.looks, reason=(
+            f"the first look after {first} runs: at the lowest seed sd still plausible "
+            f"({outlook['low_noise_sd']:.3g} deg, the learned sd's 10 % quantile), a TOST of fewer runs would pass even a "
+            "set right on the target less than 80 % of the time, so an earlier look would spend error with little "
+            "power"))
+
     def _nominal_alpha(self, runs: int, first_look: int | None = None) -> float:
         """The level each look of the verification tests at, were it given `runs` runs at most and
         its first look at `first_look` runs (default verification.runs): `run_verification`'s plan,
@@ -661,31 +685,44 @@ class Strategy(_Strategy):
         verifying = np.zeros(len(horizon))
         x = best["x"][None, :]
         first = max(cfg.verification.runs, floor) if equivalence else cfg.verification.runs  # the first look
+        single = np.zeros(len(horizon), dtype=bool)
+        sequential_runs = np.zeros(len(horizon))
+        states = []  # (offset, spread, tau) of f - target at each seed-noise node, for each j
         for var in nodes:
             fixed = model if len(nodes) == 1 else model.with_noise(var)
             post = fixed.posterior(x)
             mu, sd, tau = float(post.mean[0]), float(post.sd[0]), math.sqrt(var)
-            for i, j in enumerate(horizon):
-                runs = min(max(left - j, 0), cap)
-                offset, spread = (mu - target, sd) if j == 0 else (0.0, 1.0 / math.sqrt(1.0 / sd**2 + j / var))
-                if equivalence:  # each look at the nominal level of a verification given these runs
-                    level = self._nominal_alpha(runs, first)
-                    value[i] += success_probability(offset, spread, tau, runs, margin, verification_margin, level)
-                    verifying[i] += expected_verification_runs(offset, spread, tau, verification_margin, level,
-                                                               min(first, runs), runs)
-                else:  # the t-test decides: the placement alone
-                    value[i] += float(within(Posterior(np.array([offset]), np.array([spread])), 0.0, margin)[0])
-                    verifying[i] += min(first, runs)
-        value /= len(nodes)
-        verifying /= len(nodes)
+            states.append([(mu - target, sd, tau) if j == 0 else (0.0, 1.0 / math.sqrt(1.0 / sd**2 + j / var), tau)
+                           for j in horizon])
+        for i, j in enumerate(horizon):
+            runs = min(max(left - j, 0), cap)
+            if not equivalence:  # the t-test decides: the placement alone
+                value[i] = np.mean([float(within(Posterior(np.array([o]), np.array([s])), 0.0, margin)[0])
+                                    for o, s, _ in (st[i] for st in states)])
+                verifying[i] = min(first, runs)
+                continue
+            # the sequential plan's expected runs, each look at its nominal level; where they are
+            # most of the runs left anyway, one look at them all (level alpha) is the stronger test
+            level = self._nominal_alpha(runs, first)
+            expected = np.mean([expected_verification_runs(o, s, t, verification_margin, level, min(first, runs), runs)
+                                for o, s, t in (st[i] for st in states)])
+            sequential_runs[i] = expected
+            single[i] = runs > first and expected >= ONE_LOOK_SHARE * runs
+            if single[i]:
+                level, expected = cfg.verification.alpha, float(runs)
+            value[i] = np.mean([success_probability(o, s, t, runs, margin, verification_margin, level)
+                                for o, s, t in (st[i] for st in states)])
+            verifying[i] = expected
         # a study that ends unverified is run again: the runs one verified calibration costs are
         # N / S, N = the runs so far + j more search runs + the verification's expected runs
         cost = (self._used + np.array(horizon) + verifying) / np.maximum(value, 1e-9)
         later = float(np.max(value[1:])) if len(value) > 1 else 0.0
         return {"now": float(value[0]), "later": later, "more": int(horizon[int(np.argmin(cost))]),
-                "runs": int(min(left, cap)), "floor": floor, "cost_now": float(cost[0]),
+                "runs": int(min(left, cap)), "floor": floor, "one_look": bool(single[0]), "cost_now": float(cost[0]),
                 "cost_later": float(np.min(cost[1:])) if len(cost) > 1 else math.inf,
-                "expected_verification_runs": float(verifying[0]), "noise_sd": [math.sqrt(v) for v in nodes]}
+                "expected_verification_runs": float(verifying[0]),
+                "expected_verification_runs_sequential": float(sequential_runs[0]), "low_noise_sd": low_sd,
+                "noise_sd": [math.sqrt(v) for v in nodes]}
 
     # --- the acquisition --------------------------------------------------------------------------------
 
