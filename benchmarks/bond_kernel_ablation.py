@@ -4,17 +4,20 @@
 A bonded leaf bed (``benchmarks/bonded_throughput.py``, round(N / 202) coarse one-bud-two-leaves
 templates) settles for ``--warmup`` steps; then the engine's bond kernel
 (``demcal.dem.bonds.bond_kernel``, scatter, float64 kinematics, no damping) and copies of it with
-one part removed are launched on that state, ``--reps`` launches per window, best of ``--rounds``
-windows, the bond state restored before each window. Process CPU ns per bond.
+one part removed are launched on that state, ``--reps`` launches per window, the variants taking
+turns window by window (``--rounds`` windows each), the bond state restored before each window.
+Process CPU ns per bond: the best and the median window of each variant.
 
 Variants (each a diagnostic, physically wrong on purpose, never used by the engine):
-``reference`` the engine's kernel as a copy (must time as ``engine``); ``no_carry_normal`` the stored
-normal force and twist moment taken as they are (no re-alignment with the new normal);
-``no_carry_tangential`` the stored shear force and bending moment not projected/turned;
-``no_carry`` neither; ``float32_kinematics`` relative motion from the float32 arrays; ``no_breakage``
-no breakage test; ``no_scatter`` forces not added to the spheres; ``bare`` all of these out;
-``unfused`` the reference compiled with Warp's default CPU flags (no FMA contraction across statements,
-SLP depth 4: the build of main before the third round; same physics, last-bit rounding differs).
+``reference`` the engine's kernel as a copy (must time as ``engine``); ``no_carry_tangential`` the
+stored shear force and bending moment not turned with the bond (the normal force and twist moment
+are signed magnitudes along the bond's normal and need no carry); ``float32_kinematics`` relative
+motion from the float32 arrays; ``no_breakage`` no breakage test; ``no_scatter`` forces not added to
+the spheres; ``bare`` all of these out; ``unfused`` the reference compiled with Warp's default CPU
+flags (no FMA contraction across statements, SLP depth 4); ``third_round`` the kernel of the third
+round (commit 4a31243: normal force and twist moment stored as vectors and re-aligned with the new
+normal each step, the tangential vectors projected onto the new tangent plane and rescaled), on
+vector copies of the same bond state: the same physics as ``reference`` to float32 rounding.
 The default ``--warmup 300`` times the bed in free fall, every bond force exactly zero (as in
 ``throughput.py``'s timed window); ``--warmup 5000`` times it landed, a third of the bonds loaded.
 
@@ -47,25 +50,148 @@ from demcal.dem.launch import ReplayLaunch  # noqa: E402
 
 VARIANTS = {
     "reference": {},
-    "no_carry_normal": dict(carry_normal=False),
     "no_carry_tangential": dict(carry_tangential=False),
-    "no_carry": dict(carry_normal=False, carry_tangential=False),
     "float32_kinematics": dict(float64=False),
     "no_breakage": dict(breakage=False),
     "no_scatter": dict(scatter=False),
-    "bare": dict(carry_normal=False, carry_tangential=False, float64=False, breakage=False, scatter=False),
+    "bare": dict(carry_tangential=False, float64=False, breakage=False, scatter=False),
     "unfused": dict(fused=False),
 }
 
 
-@functools.lru_cache(maxsize=None)
-def variant(carry_normal=True, carry_tangential=True, float64=True, breakage=True, scatter=True, fused=True):
-    """The engine's scatter bond kernel (float64 kinematics, no damping), parts switched off at compile time."""
-    CN, CT, F64, BRK, SCAT = carry_normal, carry_tangential, float64, breakage, scatter
+@wp.func
+def _carry_normal(u: wp.vec3, n: wp.vec3) -> wp.float32:
+    # (third round) the signed magnitude of a stored vector along the new bond normal
+    m = wp.length(u)
+    if wp.dot(u, n) < wp.float32(0.0):
+        m = -m
+    return m
 
+
+def _kinematics(F64):
+    @wp.func
+    def kin(i: int, j: int, position: wp.array(dtype=wp.vec3), velocity: wp.array(dtype=wp.vec3),
+            angular_velocity: wp.array(dtype=wp.vec3), position64: wp.array(dtype=wp.vec3d),
+            velocity64: wp.array(dtype=wp.vec3d), angular_velocity64: wp.array(dtype=wp.vec3d)):
+        # (d, v_rigid = (u_i - u_j) + w_j x d, w_rel, w_sum)
+        if wp.static(F64):
+            d64 = position64[j] - position64[i]
+            wi64 = angular_velocity64[i]
+            wj64 = angular_velocity64[j]
+            return (wp.vec3(d64), wp.vec3((velocity64[i] - velocity64[j]) + wp.cross(wj64, d64)),
+                    wp.vec3(wi64 - wj64), wp.vec3(wi64 + wj64))
+        d = position[j] - position[i]
+        wi = angular_velocity[i]
+        wj = angular_velocity[j]
+        return d, velocity[i] - velocity[j] + wp.cross(wj, d), wi - wj, wi + wj
+    return kin
+
+
+@functools.lru_cache(maxsize=None)
+def variant(carry_tangential=True, float64=True, breakage=True, scatter=True, fused=True):
+    """The engine's scatter bond kernel (float64 kinematics, no damping), parts switched off at compile time."""
+    CT, BRK, SCAT = carry_tangential, breakage, scatter
+    kin = _kinematics(float64)
     options = bonds._cpu_contracted_options() if fused else {"cpu_compiler_flags": wp.config.cpu_compiler_flags}
 
     @wp.kernel(enable_backward=False, module="unique", module_options=options)
+    def k(bond_pairs: wp.array(dtype=wp.vec2i), bond_active: wp.array(dtype=wp.int32),
+          bond_normal: wp.array(dtype=wp.vec3), bond_normal_force_s: wp.array(dtype=wp.float32),
+          bond_shear_force: wp.array(dtype=wp.vec3), bond_twist_moment_s: wp.array(dtype=wp.float32),
+          bond_bend_moment: wp.array(dtype=wp.vec3),
+          bond_normal_stiffness: wp.array(dtype=wp.float32), bond_shear_stiffness: wp.array(dtype=wp.float32),
+          bond_critical_normal_stress: wp.array(dtype=wp.float32),
+          bond_critical_shear_stress: wp.array(dtype=wp.float32), bond_radius: wp.array(dtype=wp.float32),
+          position: wp.array(dtype=wp.vec3), velocity: wp.array(dtype=wp.vec3),
+          angular_velocity: wp.array(dtype=wp.vec3), radius: wp.array(dtype=wp.float32),
+          active: wp.array(dtype=wp.int32), position64: wp.array(dtype=wp.vec3d),
+          velocity64: wp.array(dtype=wp.vec3d), angular_velocity64: wp.array(dtype=wp.vec3d), dt: wp.float32,
+          force: wp.array(dtype=wp.vec3), torque: wp.array(dtype=wp.vec3)):
+        b = wp.tid()
+        if bond_active[b] == 0:
+            return
+        pair = bond_pairs[b]
+        i = pair[0] & 0x7FFFFFFF
+        j = pair[1] & 0x7FFFFFFF
+        if active[i] == 0 or active[j] == 0:
+            bond_active[b] = 0
+            return
+        d, v_rigid, w_rel, w_sum = kin(i, j, position, velocity, angular_velocity, position64, velocity64,
+                                       angular_velocity64)
+        dist = wp.length(d)
+        if dist <= wp.float32(0.0):
+            return
+        n = d * (wp.float32(1.0) / dist)
+        ri = radius[i]
+        rj = radius[j]
+        ci = n * (ri + wp.float32(0.5) * (dist - ri - rj))
+        v_rel = v_rigid + wp.cross(w_rel, ci)
+        vn_s = wp.dot(v_rel, n)
+        vt = v_rel - n * vn_s
+        wn_s = wp.dot(w_rel, n)
+        wt = w_rel - n * wn_s
+        rb = bond_radius[b]
+        rb2 = rb * rb
+        area = bonds.PI * rb2
+        sn = bond_normal_stiffness[b]
+        st = bond_shear_stiffness[b]
+        phi = wp.float32(0.5) * wp.dot(w_sum, n) * dt
+        c, s = bonds.cos_sin(phi)
+        fn_s = bond_normal_force_s[b]
+        mn_s = bond_twist_moment_s[b]
+        ft = bond_shear_force[b]
+        mt = bond_bend_moment[b]
+        if wp.static(CT):
+            a = bond_normal[b]
+            cos_an = wp.dot(a, n)
+            if cos_an > wp.float32(-0.5):
+                h = wp.float32(1.0) / (wp.float32(1.0) + cos_an)
+                ab = a + n
+                v = wp.cross(a, n)
+                ft = bonds._turn_tangential(ft, n, ab, v, h, c, s)
+                mt = bonds._turn_tangential(mt, n, ab, v, h, c, s)
+            else:
+                ft = bonds._carry_tangential(ft, n, c, s)
+                mt = bonds._carry_tangential(mt, n, c, s)
+        sn_a_dt = sn * (area * dt)
+        st_a_dt = st * (area * dt)
+        fn_s = fn_s - vn_s * sn_a_dt
+        ft = ft - vt * st_a_dt
+        mn_s = mn_s - wn_s * (st_a_dt * (wp.float32(0.5) * rb2))
+        mt = mt - wt * (sn_a_dt * (wp.float32(0.25) * rb2))
+        if wp.static(BRK):
+            area_r = area * rb
+            if bonds.breaks(mt, ft, bond_critical_normal_stress[b] * area_r - fn_s * rb,
+                            bond_critical_shear_stress[b] * area_r - wp.float32(2.0) * wp.abs(mn_s), rb):
+                bond_active[b] = 0
+                bond_normal_force_s[b] = wp.float32(0.0)
+                bond_shear_force[b] = wp.vec3(0.0)
+                bond_twist_moment_s[b] = wp.float32(0.0)
+                bond_bend_moment[b] = wp.vec3(0.0)
+                return
+        bond_normal[b] = n
+        bond_normal_force_s[b] = fn_s
+        bond_shear_force[b] = ft
+        bond_twist_moment_s[b] = mn_s
+        bond_bend_moment[b] = mt
+        f = n * fn_s + ft
+        m = n * mn_s + mt
+        if wp.static(SCAT):
+            wp.atomic_add(force, i, f)
+            wp.atomic_sub(force, j, f)
+            t_i = m + wp.cross(ci, f)
+            wp.atomic_add(torque, i, t_i)
+            wp.atomic_add(torque, j, wp.cross(d, f) - t_i)
+
+    return k
+
+
+@functools.lru_cache(maxsize=None)
+def third_round():
+    """The bond kernel of the third round (4a31243), scatter, float64 kinematics, no damping."""
+    kin = _kinematics(True)
+
+    @wp.kernel(enable_backward=False, module="unique", module_options=bonds._cpu_contracted_options())
     def k(bond_pairs: wp.array(dtype=wp.vec2i), bond_active: wp.array(dtype=wp.int32),
           bond_normal_force: wp.array(dtype=wp.vec3), bond_shear_force: wp.array(dtype=wp.vec3),
           bond_twist_moment: wp.array(dtype=wp.vec3), bond_bend_moment: wp.array(dtype=wp.vec3),
@@ -86,25 +212,8 @@ def variant(carry_normal=True, carry_tangential=True, float64=True, breakage=Tru
         if active[i] == 0 or active[j] == 0:
             bond_active[b] = 0
             return
-        d = wp.vec3()
-        v_rigid = wp.vec3()
-        w_rel = wp.vec3()
-        w_sum = wp.vec3()
-        if wp.static(F64):
-            d64 = position64[j] - position64[i]
-            d = wp.vec3(d64)
-            wi64 = angular_velocity64[i]
-            wj64 = angular_velocity64[j]
-            v_rigid = wp.vec3((velocity64[i] - velocity64[j]) + wp.cross(wj64, d64))
-            w_rel = wp.vec3(wi64 - wj64)
-            w_sum = wp.vec3(wi64 + wj64)
-        else:
-            d = position[j] - position[i]
-            wi = angular_velocity[i]
-            wj = angular_velocity[j]
-            v_rigid = velocity[i] - velocity[j] + wp.cross(wj, d)
-            w_rel = wi - wj
-            w_sum = wi + wj
+        d, v_rigid, w_rel, w_sum = kin(i, j, position, velocity, angular_velocity, position64, velocity64,
+                                       angular_velocity64)
         dist = wp.length(d)
         if dist <= wp.float32(0.0):
             return
@@ -124,32 +233,25 @@ def variant(carry_normal=True, carry_tangential=True, float64=True, breakage=Tru
         st = bond_shear_stiffness[b]
         phi = wp.float32(0.5) * wp.dot(w_sum, n) * dt
         c, s = bonds.cos_sin(phi)
-        fn_s = bond_normal_force[b][0]
-        mn_s = bond_twist_moment[b][0]
-        if wp.static(CN):
-            fn_s = bonds._carry_normal(bond_normal_force[b], n)
-            mn_s = bonds._carry_normal(bond_twist_moment[b], n)
-        ft = bond_shear_force[b]
-        mt = bond_bend_moment[b]
-        if wp.static(CT):
-            ft = bonds._carry_tangential(ft, n, c, s)
-            mt = bonds._carry_tangential(mt, n, c, s)
+        fn_s = _carry_normal(bond_normal_force[b], n)
+        mn_s = _carry_normal(bond_twist_moment[b], n)
+        ft = bonds._carry_tangential(bond_shear_force[b], n, c, s)
+        mt = bonds._carry_tangential(bond_bend_moment[b], n, c, s)
         sn_a_dt = sn * (area * dt)
         st_a_dt = st * (area * dt)
         fn_s = fn_s - vn_s * sn_a_dt
         ft = ft - vt * st_a_dt
         mn_s = mn_s - wn_s * (st_a_dt * (wp.float32(0.5) * rb2))
         mt = mt - wt * (sn_a_dt * (wp.float32(0.25) * rb2))
-        if wp.static(BRK):
-            area_r = area * rb
-            if bonds.breaks(mt, ft, bond_critical_normal_stress[b] * area_r - fn_s * rb,
-                            bond_critical_shear_stress[b] * area_r - wp.float32(2.0) * wp.abs(mn_s), rb):
-                bond_active[b] = 0
-                bond_normal_force[b] = wp.vec3(0.0)
-                bond_shear_force[b] = wp.vec3(0.0)
-                bond_twist_moment[b] = wp.vec3(0.0)
-                bond_bend_moment[b] = wp.vec3(0.0)
-                return
+        area_r = area * rb
+        if bonds.breaks(mt, ft, bond_critical_normal_stress[b] * area_r - fn_s * rb,
+                        bond_critical_shear_stress[b] * area_r - wp.float32(2.0) * wp.abs(mn_s), rb):
+            bond_active[b] = 0
+            bond_normal_force[b] = wp.vec3(0.0)
+            bond_shear_force[b] = wp.vec3(0.0)
+            bond_twist_moment[b] = wp.vec3(0.0)
+            bond_bend_moment[b] = wp.vec3(0.0)
+            return
         fn = n * fn_s
         mn = n * mn_s
         bond_normal_force[b] = fn
@@ -158,37 +260,36 @@ def variant(carry_normal=True, carry_tangential=True, float64=True, breakage=Tru
         bond_bend_moment[b] = mt
         f = fn + ft
         m = mn + mt
-        if wp.static(SCAT):
-            wp.atomic_add(force, i, f)
-            wp.atomic_sub(force, j, f)
-            t_i = m + wp.cross(ci, f)
-            wp.atomic_add(torque, i, t_i)
-            wp.atomic_add(torque, j, wp.cross(d, f) - t_i)
+        wp.atomic_add(force, i, f)
+        wp.atomic_sub(force, j, f)
+        t_i = m + wp.cross(ci, f)
+        wp.atomic_add(torque, i, t_i)
+        wp.atomic_add(torque, j, wp.cross(d, f) - t_i)
 
     return k
 
 
-BOND_STATE = ("bond_active", "bond_normal_force", "bond_shear_force", "bond_twist_moment", "bond_bend_moment",
-              "force", "torque")
+BOND_STATE = ("bond_active", "bond_normal", "bond_normal_force_s", "bond_shear_force", "bond_twist_moment_s",
+              "bond_bend_moment", "force", "torque")
 
 
-def time_kernel(sim, kernel, inputs, reps: int, rounds: int) -> float:
-    """Best CPU seconds of one launch over `rounds` windows of `reps` launches (state restored per window)."""
-    st = sim.state
-    saved = {k: getattr(st, k).numpy().copy() for k in BOND_STATE}
-    cmd = ReplayLaunch(wp.launch(kernel, dim=st.n_bonds_used, inputs=inputs, device=sim.device, record_cmd=True))
-    best = float("inf")
-    for _ in range(rounds):
-        for k, v in saved.items():
-            getattr(st, k).assign(v)
-        cmd.launch()
+class Timed:
+    """One kernel on the bed, its launch recorded; `window` restores the state it writes and times `reps` launches."""
+
+    def __init__(self, sim, kernel, inputs, state: dict):
+        self.state = state   # array -> saved values
+        self.cmd = ReplayLaunch(wp.launch(kernel, dim=sim.state.n_bonds_used, inputs=inputs, device=sim.device,
+                                          record_cmd=True))
+        self.times: list[float] = []
+
+    def window(self, reps: int) -> None:
+        for arr, v in self.state.items():
+            arr.assign(v)
+        self.cmd.launch()
         c0 = time.process_time()
         for _ in range(reps):
-            cmd.launch()
-        best = min(best, (time.process_time() - c0) / reps)
-    for k, v in saved.items():
-        getattr(st, k).assign(v)
-    return best
+            self.cmd.launch()
+        self.times.append((time.process_time() - c0) / reps)
 
 
 def main(argv=None) -> int:
@@ -197,6 +298,7 @@ def main(argv=None) -> int:
     p.add_argument("--warmup", type=int, default=300)
     p.add_argument("--reps", type=int, default=30)
     p.add_argument("--rounds", type=int, default=5)
+    p.add_argument("--only", nargs="*", help="time only these variants (and the engine)")
     a = p.parse_args(argv)
     with contextlib.redirect_stdout(sys.stderr):
         sim, _ = bonded_throughput.build_leaf_bed(max(1, round(a.n / throughput.LEAF_SPHERES)), "one_bud_two_leaves",
@@ -204,19 +306,37 @@ def main(argv=None) -> int:
         sim.step(a.warmup)
         st, m = sim.state, sim.model
         nb = st.n_bonds_used
-        inputs = [m.bond_pairs, st.bond_active, st.bond_normal_force, st.bond_shear_force, st.bond_twist_moment,
-                  st.bond_bend_moment, m.bond_normal_stiffness, m.bond_shear_stiffness, m.bond_critical_normal_stress,
+        saved = {getattr(st, k): getattr(st, k).numpy().copy() for k in BOND_STATE}
+        common = [m.bond_normal_stiffness, m.bond_shear_stiffness, m.bond_critical_normal_stress,
                   m.bond_critical_shear_stress, m.bond_radius, st.position, st.velocity, st.angular_velocity,
                   m.radius, st.active, st.position64, st.velocity64, st.angular_velocity64, float(sim.dt),
                   st.force, st.torque]
-        out = {"engine": time_kernel(sim, bonds.bond_kernel(True, False, False), bonds.bond_kernel_inputs(sim),
-                                     a.reps, a.rounds) * 1e9 / nb}
+        inputs = [m.bond_pairs, st.bond_active, st.bond_normal, st.bond_normal_force_s, st.bond_shear_force,
+                  st.bond_twist_moment_s, st.bond_bend_moment, *common]
+        kernels = {"engine": Timed(sim, bonds.bond_kernel(True, False, False), bonds.bond_kernel_inputs(sim), saved)}
         for name, flags in VARIANTS.items():
-            out[name] = time_kernel(sim, variant(**flags), inputs, a.reps, a.rounds) * 1e9 / nb
-    ref = out["reference"]
+            if not a.only or name in a.only or name == "reference":
+                kernels[name] = Timed(sim, variant(**flags), inputs, saved)
+        if not a.only or "third_round" in a.only:
+            # the third round's vector state: the same bond state, the normal parts as vectors along the normal
+            vec = {k: wp.array(getattr(st, k).numpy(), dtype=wp.vec3, device=sim.device)
+                   for k in ("bond_normal_force", "bond_twist_moment")}
+            old = dict(saved)
+            old.update({arr: arr.numpy().copy() for arr in vec.values()})
+            kernels["third_round"] = Timed(sim, third_round(), [
+                m.bond_pairs, st.bond_active, vec["bond_normal_force"], st.bond_shear_force, vec["bond_twist_moment"],
+                st.bond_bend_moment, *common], old)
+        for _ in range(a.rounds):   # the kernels take turns, window by window
+            for t in kernels.values():
+                t.window(a.reps)
+        for arr, v in saved.items():
+            arr.assign(v)
+    best = {k: min(t.times) * 1e9 / nb for k, t in kernels.items()}
+    median = {k: float(np.median(t.times)) * 1e9 / nb for k, t in kernels.items()}
+    ref = best["reference"]
     print(json.dumps({"benchmark": "demcal bond kernel ablation (CPU ns per bond)", "n_spheres": sim.n_active,
-                      "n_bonds": nb, "ns_per_bond": out,
-                      "saved_ns_per_bond": {k: ref - v for k, v in out.items() if k not in ("engine", "reference")},
+                      "n_bonds": nb, "ns_per_bond": best, "median_ns_per_bond": median,
+                      "saved_ns_per_bond": {k: ref - v for k, v in best.items() if k not in ("engine", "reference")},
                       "machine": throughput.machine_info()}, indent=2))
     return 0
 

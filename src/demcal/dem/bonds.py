@@ -55,6 +55,7 @@ PI = wp.constant(3.141592653589793)
 def _carry_tangential(u: wp.vec3, n: wp.vec3, c: wp.float32, s: wp.float32):
     # project onto the new tangent plane keeping the magnitude (tilt), then twist about n by phi
     # (c = cos phi, s = sin phi): k (c p + s n x u) with p = u - (u.n) n, k = |u| / |p|, |p|^2 = |u|^2 - (u.n)^2
+    # (the fallback of _turn_tangential for a bond whose normal turned by more than 120 degrees in a step)
     un = wp.dot(u, n)
     ul2 = wp.length_sq(u)
     pl2 = ul2 - un * un
@@ -65,12 +66,14 @@ def _carry_tangential(u: wp.vec3, n: wp.vec3, c: wp.float32, s: wp.float32):
 
 
 @wp.func
-def _carry_normal(u: wp.vec3, n: wp.vec3) -> wp.float32:
-    # the signed magnitude along the (new) bond normal
-    m = wp.length(u)
-    if wp.dot(u, n) < wp.float32(0.0):
-        m = -m
-    return m
+def _turn_tangential(u: wp.vec3, n: wp.vec3, ab: wp.vec3, v: wp.vec3, h: wp.float32, c: wp.float32,
+                     s: wp.float32):
+    # u (in the tangent plane of the old normal a) turned with the bond: the smallest rotation taking a to
+    # the new normal n, R u = u - q (a + n) with q = (u.n) / (1 + a.n) (exact for u perpendicular to a, and
+    # always exactly in the new tangent plane), then the twist about n by phi (c = cos phi, s = sin phi):
+    # c R u + s n x R u, with n x R u = n x u + q (a x n); ab = a + n, v = a x n, h = 1 / (1 + a.n)
+    q = wp.dot(u, n) * h
+    return (u - ab * q) * c + (wp.cross(n, u) + v * q) * s
 
 
 @wp.func
@@ -130,8 +133,9 @@ def bond_kernel(kinematics64: bool, damping: bool, gather: bool):
     @wp.kernel(enable_backward=False, module="unique", module_options=_cpu_contracted_options())
     def parallel_bond_forces(
         bond_pairs: wp.array(dtype=wp.vec2i), bond_active: wp.array(dtype=wp.int32),
-        bond_normal_force: wp.array(dtype=wp.vec3), bond_shear_force: wp.array(dtype=wp.vec3),
-        bond_twist_moment: wp.array(dtype=wp.vec3), bond_bend_moment: wp.array(dtype=wp.vec3),
+        bond_normal: wp.array(dtype=wp.vec3), bond_normal_force_s: wp.array(dtype=wp.float32),
+        bond_shear_force: wp.array(dtype=wp.vec3), bond_twist_moment_s: wp.array(dtype=wp.float32),
+        bond_bend_moment: wp.array(dtype=wp.vec3),
         bond_normal_stiffness: wp.array(dtype=wp.float32), bond_shear_stiffness: wp.array(dtype=wp.float32),
         bond_critical_normal_stress: wp.array(dtype=wp.float32),
         bond_critical_shear_stress: wp.array(dtype=wp.float32), bond_radius: wp.array(dtype=wp.float32),
@@ -214,13 +218,27 @@ def bond_kernel(kinematics64: bool, damping: bool, gather: bool):
         sn = bond_normal_stiffness[b]
         st = bond_shear_stiffness[b]
 
-        # carry the stored force/moments with the bond (objectivity), mean spin about n
+        # carry the stored force/moments with the bond (objectivity): the normal parts are signed magnitudes
+        # along the normal (they turn with it as they are); the tangential vectors turn by the smallest
+        # rotation from the bond's last normal a to n, then by the pair's mean spin about n
         phi = wp.float32(0.5) * wp.dot(wp.vec3(wi64 + wj64), n) * dt
         c, s = cos_sin(phi)
-        fn_s = _carry_normal(bond_normal_force[b], n)
-        ft = _carry_tangential(bond_shear_force[b], n, c, s)
-        mn_s = _carry_normal(bond_twist_moment[b], n)
-        mt = _carry_tangential(bond_bend_moment[b], n, c, s)
+        fn_s = bond_normal_force_s[b]
+        mn_s = bond_twist_moment_s[b]
+        a = bond_normal[b]
+        cos_an = wp.dot(a, n)
+        ft = bond_shear_force[b]
+        mt = bond_bend_moment[b]
+        if cos_an > wp.float32(-0.5):
+            h = wp.float32(1.0) / (wp.float32(1.0) + cos_an)
+            ab = a + n
+            v = wp.cross(a, n)
+            ft = _turn_tangential(ft, n, ab, v, h, c, s)
+            mt = _turn_tangential(mt, n, ab, v, h, c, s)
+        else:
+            # the normal turned by more than 120 degrees in one step (never in a sane run): project instead
+            ft = _carry_tangential(ft, n, c, s)
+            mt = _carry_tangential(mt, n, c, s)
 
         # Potyondy-Cundall increments: dFn = -vn Sn A dt, dFt = -vt St A dt, dMn = -wn St J dt, dMt = -wt Sn I dt
         sn_a_dt = sn * (area * dt)
@@ -236,20 +254,19 @@ def bond_kernel(kinematics64: bool, damping: bool, gather: bool):
         if breaks(mt, ft, bond_critical_normal_stress[b] * area_r - fn_s * rb,
                   bond_critical_shear_stress[b] * area_r - wp.float32(2.0) * wp.abs(mn_s), rb):
             bond_active[b] = 0
-            bond_normal_force[b] = wp.vec3(0.0)
+            bond_normal_force_s[b] = wp.float32(0.0)
             bond_shear_force[b] = wp.vec3(0.0)
-            bond_twist_moment[b] = wp.vec3(0.0)
+            bond_twist_moment_s[b] = wp.float32(0.0)
             bond_bend_moment[b] = wp.vec3(0.0)
             return
-        fn = n * fn_s
-        mn = n * mn_s
-        bond_normal_force[b] = fn
+        bond_normal[b] = n
+        bond_normal_force_s[b] = fn_s
         bond_shear_force[b] = ft
-        bond_twist_moment[b] = mn
+        bond_twist_moment_s[b] = mn_s
         bond_bend_moment[b] = mt
 
-        f = fn + ft
-        m = mn + mt
+        f = n * fn_s + ft
+        m = n * mn_s + mt
         if wp.static(DAMP):
             im = inv_mass[i] + inv_mass[j]
             ii = inv_inertia[i] + inv_inertia[j]
@@ -303,9 +320,9 @@ def local_damping(force: wp.array(dtype=wp.vec3), torque: wp.array(dtype=wp.vec3
 def bond_kernel_inputs(sim, gather_outputs=None) -> list:
     """The bond kernel's inputs for a simulation (the per-bond outputs: ``gather_outputs`` or dummies)."""
     st, model = sim.state, sim.model
-    outs = gather_outputs or (st.bond_normal_force,) * 3
-    return [model.bond_pairs, st.bond_active, st.bond_normal_force, st.bond_shear_force, st.bond_twist_moment,
-            st.bond_bend_moment, model.bond_normal_stiffness, model.bond_shear_stiffness,
+    outs = gather_outputs or (st.bond_shear_force,) * 3
+    return [model.bond_pairs, st.bond_active, st.bond_normal, st.bond_normal_force_s, st.bond_shear_force,
+            st.bond_twist_moment_s, st.bond_bend_moment, model.bond_normal_stiffness, model.bond_shear_stiffness,
             model.bond_critical_normal_stress, model.bond_critical_shear_stress, model.bond_radius,
             st.position, st.velocity, st.angular_velocity, model.radius, st.active, model.inv_mass, model.inv_inertia,
             st.position64, st.velocity64, st.angular_velocity64, float(sim.dt), sim.bond_damping_ratio,
@@ -382,16 +399,12 @@ def bond_stresses(sim):
     area = np.pi * rb**2
     polar = 0.5 * np.pi * rb**4
     inertia = 0.5 * polar
-    pairs = model.bond_pairs.numpy()[:nb]
-    pos = st.position.numpy().astype(np.float64)
-    d = pos[pairs[:, 1]] - pos[pairs[:, 0]]
-    n = d / np.linalg.norm(d, axis=1)[:, None]
-    fn = st.bond_normal_force.numpy()[:nb].astype(np.float64)
+    fn = st.bond_normal_force_s.numpy()[:nb].astype(np.float64)
     ft = st.bond_shear_force.numpy()[:nb].astype(np.float64)
-    mn = st.bond_twist_moment.numpy()[:nb].astype(np.float64)
+    mn = st.bond_twist_moment_s.numpy()[:nb].astype(np.float64)
     mt = st.bond_bend_moment.numpy()[:nb].astype(np.float64)
-    sigma = np.sum(fn * n, axis=1) / area + np.linalg.norm(mt, axis=1) * rb / inertia
-    tau = np.linalg.norm(ft, axis=1) / area + np.linalg.norm(mn, axis=1) * rb / polar
+    sigma = fn / area + np.linalg.norm(mt, axis=1) * rb / inertia
+    tau = np.linalg.norm(ft, axis=1) / area + np.abs(mn) * rb / polar
     return sigma, tau
 
 
@@ -409,7 +422,8 @@ def bond_elastic_energy(sim) -> float:
     sn = model.bond_normal_stiffness.numpy()[:nb][act].astype(np.float64)
     stf = model.bond_shear_stiffness.numpy()[:nb][act].astype(np.float64)
     area, polar = np.pi * rb**2, 0.5 * np.pi * rb**4
-    sq = lambda arr: np.sum(arr.numpy()[:nb][act].astype(np.float64) ** 2, axis=1)  # noqa: E731
-    return float(np.sum(sq(st.bond_normal_force) / (2 * sn * area) + sq(st.bond_shear_force) / (2 * stf * area)
-                        + sq(st.bond_twist_moment) / (2 * stf * polar)
+    sq = lambda arr: np.sum(arr.numpy()[:nb][act].astype(np.float64).reshape(int(act.sum()), -1) ** 2,  # noqa: E731
+                            axis=1)
+    return float(np.sum(sq(st.bond_normal_force_s) / (2 * sn * area) + sq(st.bond_shear_force) / (2 * stf * area)
+                        + sq(st.bond_twist_moment_s) / (2 * stf * polar)
                         + sq(st.bond_bend_moment) / (2 * sn * 0.5 * polar)))

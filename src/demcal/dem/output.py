@@ -13,8 +13,8 @@ import numpy as np
 
 from demcal.errors import DemcalError
 
-CHECKPOINT_VERSION = 2
-SUPPORTED_VERSIONS = (1, 2)
+CHECKPOINT_VERSION = 3   # 3: bonds store their last normal and the normal force / twist moment along it
+SUPPORTED_VERSIONS = (1, 2, 3)
 
 
 def _write_pvd(path: Path, entries: list[tuple[float, str]]) -> None:

@@ -76,6 +76,24 @@ class ProgressInfo:
     n_active: int
 
 
+def _bond_state_from_vectors(arrays) -> dict:
+    """A checkpoint of version 1 or 2 (bond normal force and twist moment as vectors) in this version's bond
+    state: the normal of each bond from the saved centres, the signed magnitudes along it (what the bond
+    kernel of those versions took from the vectors at its next update)."""
+    from demcal.dem.state import bond_normals
+
+    out = dict(arrays)
+    pos = arrays["state_position64"] if len(arrays["state_position64"]) == len(arrays["state_position"]) \
+        else arrays["state_position"]
+    n = bond_normals(np.asarray(pos), np.asarray(arrays["state_bond_pairs"], dtype=np.int64))
+    out["state_bond_normal"] = n
+    for vec, scalar in (("bond_normal_force", "bond_normal_force_s"), ("bond_twist_moment", "bond_twist_moment_s")):
+        u = np.asarray(arrays[f"state_{vec}"], dtype=np.float32)
+        m = np.linalg.norm(u, axis=1)
+        out[f"state_{scalar}"] = np.where(np.sum(u * n, axis=1) < 0.0, -m, m).astype(np.float32)
+    return out
+
+
 @contextlib.contextmanager
 def _progress_bar(start_time: float, end_time: float, console=None):
     """A rich progress bar over simulated time for ``Simulation.run(progress=True)``; yields the
@@ -941,6 +959,8 @@ class Simulation:
         sim = cls(model, dt=meta["dt"], max_neighbours=meta["max_nbr"], max_wall_candidates=meta["max_wall"],
                   _restoring=True, **settings)
         st, L = sim.state, sim.lists
+        if "state_bond_normal" not in arrays:
+            arrays = _bond_state_from_vectors(arrays)
         for k in st.array_names():
             getattr(st, k).assign(arrays[f"state_{k}"])
         for k in model.SPHERE_CONSTANTS + model.BOND_CONSTANTS:

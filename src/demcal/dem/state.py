@@ -59,11 +59,18 @@ between the contact forces and the integration, READ/WRITEs them):
 
 ============================  ===================  ==========================================
 ``bond_active``               wp.int32, (B,)       1 intact, 0 broken or unused
-``bond_normal_force``         wp.vec3              accumulated normal force on i, N
+``bond_normal``               wp.vec3              unit normal i -> j of the bond's last update
+``bond_normal_force_s``       wp.float32           accumulated normal force on i along ``bond_normal``,
+                                                   N (> 0: stretched, pulls i towards j)
 ``bond_shear_force``          wp.vec3              accumulated shear force on i, N
-``bond_twist_moment``         wp.vec3              accumulated twisting moment on i, N m
+``bond_twist_moment_s``       wp.float32           accumulated twisting moment on i along
+                                                   ``bond_normal``, N m
 ``bond_bend_moment``          wp.vec3              accumulated bending moment on i, N m
 ============================  ===================  ==========================================
+
+``bond_normal_force`` and ``bond_twist_moment`` (wp.vec3, (B,)) are the normal force and twisting
+moment as vectors, ``bond_normal * bond_normal_force_s`` and ``bond_normal * bond_twist_moment_s``
+(the float32 products the bond kernel applies): read-only copies made on each access.
 
 Each bond adds its force/torque to i and the reaction to j (scatter) or writes them per bond
 for the integrator to sum per sphere (gather). Hertz-Mindlin contacts between two spheres of
@@ -442,6 +449,13 @@ def _put(arr, sl: slice, values, dtype=np.float32) -> None:
     arr.assign(a)
 
 
+def bond_normals(positions: np.ndarray, pairs: np.ndarray) -> np.ndarray:
+    """Unit normals i -> j of bonds (pairs of indices into positions), float32 (0 where the centres coincide)."""
+    d = (positions[pairs[:, 1]] - positions[pairs[:, 0]]).astype(np.float64)
+    dist = np.linalg.norm(d, axis=1)
+    return np.divide(d, dist[:, None], out=np.zeros_like(d), where=dist[:, None] > 0).astype(np.float32)
+
+
 @dataclass
 class State:
     """Per-step arrays on the model's device (see the module docstring for names and dtypes)."""
@@ -453,9 +467,10 @@ class State:
     torque: wp.array
     active: wp.array
     bond_active: wp.array
-    bond_normal_force: wp.array
+    bond_normal: wp.array
+    bond_normal_force_s: wp.array
     bond_shear_force: wp.array
-    bond_twist_moment: wp.array
+    bond_twist_moment_s: wp.array
     bond_bend_moment: wp.array
     position64: wp.array = None
     velocity64: wp.array = None
@@ -469,10 +484,11 @@ class State:
     def from_model(cls, model: Model) -> "State":
         d, cap, bcap = model.device, model.capacity, max(model.bond_capacity, 1)
         z3 = lambda n: wp.zeros(n, dtype=wp.vec3, device=d)  # noqa: E731
+        z1 = lambda n: wp.zeros(n, dtype=wp.float32, device=d)  # noqa: E731
         st = cls(position=z3(cap), velocity=z3(cap), angular_velocity=z3(cap), force=z3(cap), torque=z3(cap),
                  active=wp.zeros(cap, dtype=wp.int32, device=d), bond_active=wp.zeros(bcap, dtype=wp.int32, device=d),
-                 bond_normal_force=z3(bcap), bond_shear_force=z3(bcap), bond_twist_moment=z3(bcap),
-                 bond_bend_moment=z3(bcap))
+                 bond_normal=z3(bcap), bond_normal_force_s=z1(bcap), bond_shear_force=z3(bcap),
+                 bond_twist_moment_s=z1(bcap), bond_bend_moment=z3(bcap))
         # float64 kinematics for bonded models (see the module docstring); a dummy slot otherwise
         st.kinematics64 = model.bond_capacity > 0
         cap64 = cap if st.kinematics64 else 1
@@ -508,11 +524,30 @@ class State:
         n = len(pairs)
         sl = slice(start, start + n)
         _put(self.bond_active, sl, np.ones(n), np.int32)
-        for arr in (self.bond_normal_force, self.bond_shear_force, self.bond_twist_moment, self.bond_bend_moment):
+        for arr in (self.bond_shear_force, self.bond_bend_moment):
             _put(arr, sl, np.zeros((n, 3)))
-        model.write_bond_constants(start, pairs, params, self.position.numpy())
+        for arr in (self.bond_normal_force_s, self.bond_twist_moment_s):
+            _put(arr, sl, np.zeros(n))
+        pos = self.position.numpy()
+        _put(self.bond_normal, sl, bond_normals(pos, pairs))
+        model.write_bond_constants(start, pairs, params, pos)
         self.n_bonds_used = max(self.n_bonds_used, start + n)
         return np.arange(start, start + n)
+
+    def _along_normal(self, scalar: wp.array) -> wp.array:
+        # a signed magnitude along bond_normal as vectors, the float32 products the bond kernel applies
+        vec = self.bond_normal.numpy() * scalar.numpy()[:, None]
+        return wp.array(vec.astype(np.float32), dtype=wp.vec3, device=self.bond_normal.device)
+
+    @property
+    def bond_normal_force(self) -> wp.array:
+        """The accumulated normal force on i of each bond slot as vectors, N (a copy)."""
+        return self._along_normal(self.bond_normal_force_s)
+
+    @property
+    def bond_twist_moment(self) -> wp.array:
+        """The accumulated twisting moment on i of each bond slot as vectors, N m (a copy)."""
+        return self._along_normal(self.bond_twist_moment_s)
 
     def array_names(self) -> list[str]:
         return [k for k, v in self.__dict__.items() if isinstance(v, wp.array)]
