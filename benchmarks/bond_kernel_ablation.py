@@ -11,7 +11,8 @@ Process CPU ns per bond: the best and the median window of each variant.
 Variants (each a diagnostic, physically wrong on purpose, never used by the engine):
 ``reference`` the engine's kernel as a copy (must time as ``engine``); ``no_carry_tangential`` the
 stored shear force and bending moment not turned with the bond (the normal force and twist moment
-are signed magnitudes along the bond's normal and need no carry); ``float32_kinematics`` relative
+are signed magnitudes along the bond's normal and need no carry); ``no_tilt`` only their turn about
+the normal by the mean spin; ``no_spin`` only their turn from the last normal to the new one; ``float32_kinematics`` relative
 motion from the float32 arrays; ``no_breakage`` no breakage test; ``no_scatter`` forces not added to
 the spheres; ``bare`` all of these out; ``unfused`` the reference compiled with Warp's default CPU
 flags (no FMA contraction across statements, SLP depth 4); ``third_round`` the kernel of the third
@@ -51,6 +52,8 @@ from demcal.dem.launch import ReplayLaunch  # noqa: E402
 VARIANTS = {
     "reference": {},
     "no_carry_tangential": dict(carry_tangential=False),
+    "no_tilt": dict(tilt=False),
+    "no_spin": dict(spin=False),
     "float32_kinematics": dict(float64=False),
     "no_breakage": dict(breakage=False),
     "no_scatter": dict(scatter=False),
@@ -88,11 +91,14 @@ def _kinematics(F64):
 
 
 @functools.lru_cache(maxsize=None)
-def variant(carry_tangential=True, float64=True, breakage=True, scatter=True, fused=True):
+def variant(carry_tangential=True, float64=True, breakage=True, scatter=True, fused=True, extra_flags="",
+            tilt=True, spin=True):
     """The engine's scatter bond kernel (float64 kinematics, no damping), parts switched off at compile time."""
-    CT, BRK, SCAT = carry_tangential, breakage, scatter
+    CT, BRK, SCAT, TILT, SPIN = carry_tangential, breakage, scatter, tilt, spin
     kin = _kinematics(float64)
     options = bonds._cpu_contracted_options() if fused else {"cpu_compiler_flags": wp.config.cpu_compiler_flags}
+    if extra_flags:
+        options = {"cpu_compiler_flags": options["cpu_compiler_flags"] + " " + extra_flags}
 
     @wp.kernel(enable_backward=False, module="unique", module_options=options)
     def k(bond_pairs: wp.array(dtype=wp.vec2i), bond_active: wp.array(dtype=wp.int32),
@@ -135,13 +141,19 @@ def variant(carry_tangential=True, float64=True, breakage=True, scatter=True, fu
         area = bonds.PI * rb2
         sn = bond_normal_stiffness[b]
         st = bond_shear_stiffness[b]
-        phi = wp.float32(0.5) * wp.dot(w_sum, n) * dt
-        c, s = bonds.cos_sin(phi)
+        c = wp.float32(1.0)
+        s = wp.float32(0.0)
+        if wp.static(SPIN):
+            phi = wp.float32(0.5) * wp.dot(w_sum, n) * dt
+            c, s = bonds.cos_sin(phi)
         fn_s = bond_normal_force_s[b]
         mn_s = bond_twist_moment_s[b]
         ft = bond_shear_force[b]
         mt = bond_bend_moment[b]
-        if wp.static(CT):
+        if wp.static(CT and not TILT):
+            ft = ft * c + wp.cross(n, ft) * s
+            mt = mt * c + wp.cross(n, mt) * s
+        if wp.static(CT and TILT):
             a = bond_normal[b]
             cos_an = wp.dot(a, n)
             if cos_an > wp.float32(-0.5):
@@ -299,6 +311,8 @@ def main(argv=None) -> int:
     p.add_argument("--reps", type=int, default=30)
     p.add_argument("--rounds", type=int, default=5)
     p.add_argument("--only", nargs="*", help="time only these variants (and the engine)")
+    p.add_argument("--flags", action="append", default=[],
+                   help="also time the reference built with these extra CPU compiler flags (repeatable: one variant each)")
     a = p.parse_args(argv)
     with contextlib.redirect_stdout(sys.stderr):
         sim, _ = bonded_throughput.build_leaf_bed(max(1, round(a.n / throughput.LEAF_SPHERES)), "one_bud_two_leaves",
@@ -317,6 +331,8 @@ def main(argv=None) -> int:
         for name, flags in VARIANTS.items():
             if not a.only or name in a.only or name == "reference":
                 kernels[name] = Timed(sim, variant(**flags), inputs, saved)
+        for extra in a.flags:
+            kernels[f"flags {extra}"] = Timed(sim, variant(extra_flags=extra), inputs, saved)
         if not a.only or "third_round" in a.only:
             # the third round's vector state: the same bond state, the normal parts as vectors along the normal
             vec = {k: wp.array(getattr(st, k).numpy(), dtype=wp.vec3, device=sim.device)

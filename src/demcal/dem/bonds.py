@@ -11,9 +11,11 @@ split into components along the bond normal n and in its tangent plane):
     dFn = -vn Sn A dt,   dFt = -vt St A dt,   dMn = -wn St J dt,   dMt = -wt Sn I dt.
 
 Sn, St are the normal and shear stiffness per unit area (N/m^3). Before each increment
-the stored vectors are carried along with the bond (normal parts re-aligned with the new n,
-tangential parts projected onto the new tangent plane at constant magnitude and turned
-about n by the pair's mean spin), so a rigidly moving or rotating body stores no force.
+the stored quantities are carried along with the bond, so a rigidly moving or rotating body
+stores no force: the normal force and twist moment are signed magnitudes along the bond's
+normal (``bond_normal_force_s``, ``bond_twist_moment_s``) and turn with it as they are; the shear
+force and bending moment are turned by the smallest rotation taking the bond's last normal
+(``bond_normal``, per bond) onto the new one, then about the new normal by the pair's mean spin.
 
 The bond breaks (for good) when
 
