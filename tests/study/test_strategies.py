@@ -156,8 +156,13 @@ def test_the_strategy_can_plan_the_first_look_and_the_looks(tmp_path):
     calibration = Calibration(params=cfg.middle_levels(), calibrated=(), predicted_deg=None)
     cases = [(VerificationDesign(12, 4, "sized"), 12, 4), (VerificationDesign(3, 4, "small"), 5, 4), (None, 5, 4),
              (VerificationDesign(12, 1, "one look"), 30, 1)]
-    for i, (design, first, looks) in enumerate(cases):
-        core = StudyCore(cfg, tmp_path / f"s{i}", InlineExecutor())
+    # verification.looks = 1 in the config (a fixed-size TOST): the strategy may size that one look,
+    # never turn it into a look at every run left
+    fixed = parse_study_config(study_dict(runner_options=noisy, verification={
+        "test": "equivalence", "margin_deg": 1.5, "runs": 5, "max_runs": 40, "looks": 1}))
+    cases += [(VerificationDesign(12, 1, "one look"), 12, 1, fixed), (None, 5, 1, fixed)]
+    for i, (design, first, looks, *config) in enumerate(cases):
+        core = StudyCore(config[0] if config else cfg, tmp_path / f"s{i}", InlineExecutor())
         record = run_verification(core, calibration, design=design, budget=30)
         stage = core.store.stage("verification")
         core.store.close()
@@ -166,6 +171,7 @@ def test_the_strategy_can_plan_the_first_look_and_the_looks(tmp_path):
         assert stage["looks"][0]["nominal_alpha"] == pytest.approx(plan.nominal_alpha)
         assert (looks == 1) == (len(stage["looks"]) == 1 and plan.nominal_alpha == 0.05)
         named = {d["what"]: d["value"] for d in stage["decisions"]}
-        assert named.get("first look") == (12 if design is not None and design.first == 12 and looks > 1 else None)
-        assert named.get("looks") == (1 if looks == 1 else None)
+        asked_one_look = design is not None and design.looks == 1 and not config
+        assert named.get("first look") == (12 if first == 12 else None)
+        assert named.get("looks") == (1 if asked_one_look else None)
         assert first <= len(record.values_deg) <= 30

@@ -59,14 +59,14 @@ def run_verification(core: StudyCore, calibration: Calibration, *, budget: int |
         most = max(first, budget)  # no limit of its own: whatever the strategy's budget leaves
     decisions: list[Decision] = [Decision("equivalence margin", margin, f"+-{margin:g} deg: {cfg.margin_source()}")]
     n_looks = cfg.verification.looks if test == "equivalence" else 1
+    every_run_left = False  # the strategy asked for one look at every run the verification may take
     if test == "equivalence" and design is not None:
         # planned by the strategy from what it measured, before any verification run
         if design.looks < n_looks:
             decisions.append(Decision("looks", int(design.looks), design.reason))
-            n_looks = int(design.looks)
-        if design.first > first:
-            if n_looks > 1:
-                decisions.append(Decision("first look", int(design.first), design.reason))
+            n_looks, every_run_left = int(design.looks), design.looks == 1
+        if design.first > first and not every_run_left:
+            decisions.append(Decision("first look", int(design.first), design.reason))
             first = int(min(design.first, most))
     if budget is not None and budget < most:
         limit = max(budget, min(2, most))
@@ -75,8 +75,8 @@ def run_verification(core: StudyCore, calibration: Calibration, *, budget: int |
                                   f"(verification.max_runs = {most})"))
         most = limit
         first = min(first, most)
-    if n_looks == 1 and design is not None and test == "equivalence":
-        first = most  # one look: at every run the verification may take
+    if every_run_left:
+        first = most
     plan = SequentialPlan.make(first, most, n_looks, alpha)
     nominal = plan.nominal_alpha
     if plan.looks > 1:
