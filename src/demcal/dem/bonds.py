@@ -48,6 +48,8 @@ import functools
 import numpy as np
 import warp as wp
 
+from demcal.dem import bond_lanes
+from demcal.dem.bond_lanes import cpu_contracted_options as _cpu_contracted_options
 from demcal.dem.contact import cundall_local_damping, synced64
 
 PI = wp.constant(3.141592653589793)
@@ -104,21 +106,6 @@ def breaks(mt: wp.vec3, ft: wp.vec3, normal_room: wp.float32, shear_room: wp.flo
         wp.float32(4.0) * wp.float32(4.0) * wp.length_sq(mt) > normal_room * normal_room)
     shear = (shear_room < wp.float32(0.0)) or (rb * rb * wp.length_sq(ft) > shear_room * shear_room)
     return tensile or shear
-
-
-def _cpu_contracted_options() -> dict:
-    """Module options of the bond kernel: Warp's CPU flags plus fused multiply-adds across statements.
-
-    Warp's code generator writes every operation as a statement of its own, so the CPU compiler
-    fuses none of them into FMAs (``-ffp-contract=on`` works inside one statement); nvcc contracts
-    across statements by default, so this gives the CPU build the FMAs a CUDA build already has
-    (measured: ~9 % of the bond kernel on the CPU). Values differ from unfused ones in the last bit.
-    Warp's default cap on the SLP vectoriser's recursion depth (4) is lifted back to LLVM's (12):
-    the vec3 arithmetic of a bond packs better (~3 %).
-    """
-    flags = wp.config.cpu_compiler_flags
-    flags = "-march=native" if flags is None else flags.replace("-mllvm=-slp-recursion-max-depth=4", "")
-    return {"cpu_compiler_flags": " ".join((flags + " -ffp-contract=fast").split())}
 
 
 @functools.lru_cache(maxsize=None)
@@ -331,6 +318,16 @@ def bond_kernel_inputs(sim, gather_outputs=None) -> list:
             st.force, st.torque, *outs]
 
 
+def bond_launch(sim, gather: bool = False, gather_outputs=None) -> tuple:
+    """(kernel, dim, inputs) of the bond step for a simulation: the eight-lane CPU kernel
+    (``demcal.dem.bond_lanes``) where it serves, else ``bond_kernel``."""
+    st = sim.state
+    if bond_lanes.usable(sim, gather):
+        return bond_lanes.bond_lanes_kernel(), bond_lanes.dim(st.n_bonds_used), bond_lanes.lanes_inputs(sim)
+    kernel = bond_kernel(bool(st.kinematics64), sim.bond_damping_ratio > 0.0, gather)
+    return kernel, int(st.n_bonds_used), bond_kernel_inputs(sim, gather_outputs)
+
+
 def bond_lists(pairs: np.ndarray, n_spheres: int) -> tuple[np.ndarray, np.ndarray]:
     """Each sphere's bonds (CSR: start (n+1,), entries 2 b + side, side 0 for the bond's i, 1 for its j),
     in bond order: the order the integrator sums a sphere's bond forces in (gather)."""
@@ -385,8 +382,8 @@ def accumulate_bond_forces(sim) -> None:
     nb = int(st.n_bonds_used)
     if nb == 0:
         return
-    kernel = bond_kernel(bool(st.kinematics64), sim.bond_damping_ratio > 0.0, False)
-    wp.launch(kernel, dim=nb, device=sim.device, inputs=bond_kernel_inputs(sim))
+    kernel, dim, inputs = bond_launch(sim)
+    wp.launch(kernel, dim=dim, device=sim.device, inputs=inputs)
     if sim.bond_local_damping > 0.0:
         wp.launch(local_damping, dim=int(st.n_used), device=sim.device, inputs=[
             st.force, st.torque, st.velocity, st.angular_velocity, model.mass, model.inv_mass, model.body, st.active,

@@ -489,9 +489,9 @@ class Simulation:
             st.force, st.torque, self.rolling_torque, self.wall_force, self.energy, self.max_overlap_ratio], **rec))
         gather_bonds = cfg["bonds"] and cfg["gather"]
         if cfg["bonds"]:
-            bk = _bonds.bond_kernel(cfg["kinematics64"], self.bond_damping_ratio > 0.0, gather_bonds)
-            out.append(wp.launch(bk, dim=int(st.n_bonds_used), inputs=_bonds.bond_kernel_inputs(
-                self, (self.bond_force, self.bond_torque_i, self.bond_torque_j)), **self._launch_dims(st.n_bonds_used)))
+            bk, bdim, binputs = _bonds.bond_launch(self, gather_bonds,
+                                                   (self.bond_force, self.bond_torque_i, self.bond_torque_j))
+            out.append(wp.launch(bk, dim=bdim, inputs=binputs, **self._launch_dims(bdim)))
         ik = contact.integrate_kernel(cfg["rolling"] == contact.ROLLING_TYPE_A, cfg["track_energy"],
                                       cfg["kinematics64"], self.bond_local_damping > 0.0, gather_bonds, self.batched)
         out.append(wp.launch(ik, dim=n, inputs=[
