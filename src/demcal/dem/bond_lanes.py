@@ -98,51 +98,74 @@ _Pragma("clang loop unroll(full)") for (int k = 0; k < 8; ++k) {
     }
 }
 if (any) {
-// per-lane values (a lane past the end reads sphere 0 twice and bond b0: never stored)
-v3d xi, xj, ui, uj, wi, wj;
-f8 ri, rj;
-_Pragma("clang loop unroll(full)") for (int k = 0; k < 8; ++k) {
-    const double* p = x64 + 3 * I[k]; const double* q = x64 + 3 * J[k];
-    xi.x[k] = p[0]; xi.y[k] = p[1]; xi.z[k] = p[2]; xj.x[k] = q[0]; xj.y[k] = q[1]; xj.z[k] = q[2];
-    p = u64 + 3 * I[k]; q = u64 + 3 * J[k];
-    ui.x[k] = p[0]; ui.y[k] = p[1]; ui.z[k] = p[2]; uj.x[k] = q[0]; uj.y[k] = q[1]; uj.z[k] = q[2];
-    p = w64 + 3 * I[k]; q = w64 + 3 * J[k];
-    wi.x[k] = p[0]; wi.y[k] = p[1]; wi.z[k] = p[2]; wj.x[k] = q[0]; wj.y[k] = q[1]; wj.z[k] = q[2];
-    ri[k] = rad[I[k]]; rj[k] = rad[J[k]];
-}
-f8 rb, sn, st, cn, cs, fn_s, mn_s;
-v3f a, ft, mt;
-_Pragma("clang loop unroll(full)") for (int k = 0; k < 8; ++k) {
-    const int b = (b0 + k < n_bonds) ? b0 + k : b0;
-    rb[k] = brb[b]; sn[k] = bsn[b]; st[k] = bst[b]; cn[k] = bcn[b]; cs[k] = bcs[b];
-    fn_s[k] = bfn[b]; mn_s[k] = bmn[b];
-    a.x[k] = bnorm[3 * b]; a.y[k] = bnorm[3 * b + 1]; a.z[k] = bnorm[3 * b + 2];
-    ft.x[k] = bft[3 * b]; ft.y[k] = bft[3 * b + 1]; ft.z[k] = bft[3 * b + 2];
-    mt.x[k] = bmt[3 * b]; mt.y[k] = bmt[3 * b + 1]; mt.z[k] = bmt[3 * b + 2];
-}
+// per-lane values (a lane past the end reads sphere 0 twice and bond b0: never stored), loaded in the
+// order they are used so that few are live at once
+auto gd = [&](const double* base, const int* idx) {
+    v3d r;
+    _Pragma("clang loop unroll(full)") for (int k = 0; k < 8; ++k) {
+        const double* p = base + 3 * idx[k]; r.x[k] = p[0]; r.y[k] = p[1]; r.z[k] = p[2];
+    }
+    return r; };
+const bool full = b0 + 8 <= n_bonds;
+auto gb = [&](const float* base) {
+    f8 r;
+    if (full) {
+        __builtin_memcpy(&r, base + b0, sizeof(r));
+    } else {
+        _Pragma("clang loop unroll(full)") for (int k = 0; k < 8; ++k) r[k] = base[b0 + k < n_bonds ? b0 + k : b0];
+    }
+    return r; };
+auto gb3 = [&](const float* base) {
+    v3f r;
+    if (full) {
+        f8 r0, r1, r2;
+        __builtin_memcpy(&r0, base + 3 * b0, sizeof(r0));
+        __builtin_memcpy(&r1, base + 3 * b0 + 8, sizeof(r1));
+        __builtin_memcpy(&r2, base + 3 * b0 + 16, sizeof(r2));
+        r.x = __builtin_shufflevector(__builtin_shufflevector(r0, r1, 0, 3, 6, 9, 12, 15, -1, -1), r2,
+                                      0, 1, 2, 3, 4, 5, 10, 13);
+        r.y = __builtin_shufflevector(__builtin_shufflevector(r0, r1, 1, 4, 7, 10, 13, -1, -1, -1), r2,
+                                      0, 1, 2, 3, 4, 8, 11, 14);
+        r.z = __builtin_shufflevector(__builtin_shufflevector(r0, r1, 2, 5, 8, 11, 14, -1, -1, -1), r2,
+                                      0, 1, 2, 3, 4, 9, 12, 15);
+    } else {
+        _Pragma("clang loop unroll(full)") for (int k = 0; k < 8; ++k) {
+            const float* p = base + 3 * (b0 + k < n_bonds ? b0 + k : b0);
+            r.x[k] = p[0]; r.y[k] = p[1]; r.z[k] = p[2];
+        }
+    }
+    return r; };
 // geometry in float32, the rigid part of the relative velocity in float64 (as bonds.bond_kernel)
-const v3d d64 = subd(xj, xi);
+const v3d d64 = subd(gd(x64, J), gd(x64, I));
 const v3f d = tof(d64);
 const f8 dist = __builtin_elementwise_sqrt(dot(d, d));
 const v3f n = mul(d, 1.0f / dist);
+f8 ri, rj;
+_Pragma("clang loop unroll(full)") for (int k = 0; k < 8; ++k) { ri[k] = rad[I[k]]; rj[k] = rad[J[k]]; }
 const v3f ci = mul(n, ri + 0.5f * (dist - ri - rj));
+const v3d wj = gd(w64, J);
+const v3f v_rig = tof(addd(subd(gd(u64, I), gd(u64, J)), crossd(wj, d64)));
+const v3d wi = gd(w64, I);
 const v3f w_rel = tof(subd(wi, wj));
-const v3f v_rel = add(tof(addd(subd(ui, uj), crossd(wj, d64))), cross(w_rel, ci));
+const v3f w_sum = tof(addd(wi, wj));
+const v3f v_rel = add(v_rig, cross(w_rel, ci));
 const f8 vn_s = dot(v_rel, n);
 const v3f vt = sub(v_rel, mul(n, vn_s));
 const f8 wn_s = dot(w_rel, n);
 const v3f wt = sub(w_rel, mul(n, wn_s));
+const f8 rb = gb(brb);
 const f8 rb2 = rb * rb;
 const f8 area = 3.141592653589793f * rb2;
 
 // the carry: the mean spin's cos/sin (series below 0.01 rad), the smallest rotation from a to n
-const f8 phi = 0.5f * dot(tof(addd(wi, wj)), n) * dt;
+const f8 phi = 0.5f * dot(w_sum, n) * dt;
 const f8 p2 = phi * phi;
 f8 c = 1.0f - p2 * (0.5f - p2 * (1.0f / 24.0f));
 f8 s = phi * (1.0f - p2 * ((1.0f / 6.0f) - p2 * (1.0f / 120.0f)));
 _Pragma("clang loop unroll(full)") for (int k = 0; k < 8; ++k) {
     if (ok[k] && !(p2[k] < 1.0e-4f)) { c[k] = wp::cos(phi[k]); s[k] = wp::sin(phi[k]); }
 }
+const v3f a = gb3(bnorm);
 const f8 cos_an = dot(a, n);
 const f8 h = 1.0f / (1.0f + cos_an);
 const v3f ab = add(a, n);
@@ -150,9 +173,9 @@ const v3f v = cross(a, n);
 auto turn = [&](const v3f& u) {
     const f8 q = dot(u, n) * h;
     return add(mul(sub(u, mul(ab, q)), c), mul(add(cross(n, u), mul(v, q)), s)); };
-const v3f ft0 = ft, mt0 = mt;
-ft = turn(ft0);
-mt = turn(mt0);
+const v3f ft0 = gb3(bft), mt0 = gb3(bmt);
+v3f ft = turn(ft0);
+v3f mt = turn(mt0);
 _Pragma("clang loop unroll(full)") for (int k = 0; k < 8; ++k) {
     if (ok[k] && !(cos_an[k] > -0.5f)) {
         // the normal turned by more than 120 degrees in one step (never in a sane run): project instead
@@ -173,15 +196,15 @@ _Pragma("clang loop unroll(full)") for (int k = 0; k < 8; ++k) {
 }
 
 // Potyondy-Cundall increments, then the breakage test (both sides times A R, as bonds.bond_kernel)
-const f8 sn_a_dt = sn * (area * dt);
-const f8 st_a_dt = st * (area * dt);
-fn_s = fn_s - vn_s * sn_a_dt;
+const f8 sn_a_dt = gb(bsn) * (area * dt);
+const f8 st_a_dt = gb(bst) * (area * dt);
+const f8 fn_s = gb(bfn) - vn_s * sn_a_dt;
 ft = sub(ft, mul(vt, st_a_dt));
-mn_s = mn_s - wn_s * (st_a_dt * (0.5f * rb2));
+const f8 mn_s = gb(bmn) - wn_s * (st_a_dt * (0.5f * rb2));
 mt = sub(mt, mul(wt, sn_a_dt * (0.25f * rb2)));
 const f8 area_r = area * rb;
-const f8 normal_room = cn * area_r - fn_s * rb;
-const f8 shear_room = cs * area_r - 2.0f * __builtin_elementwise_abs(mn_s);
+const f8 normal_room = gb(bcn) * area_r - fn_s * rb;
+const f8 shear_room = gb(bcs) * area_r - 2.0f * __builtin_elementwise_abs(mn_s);
 const i8 broken = (normal_room < 0.0f) | (16.0f * dot(mt, mt) > normal_room * normal_room)
                   | (shear_room < 0.0f) | (rb * rb * dot(ft, ft) > shear_room * shear_room);
 const v3f f = add(mul(n, fn_s), ft);
@@ -189,27 +212,52 @@ const v3f m = add(mul(n, mn_s), mt);
 const v3f t_i = add(m, cross(ci, f));
 const v3f t_j = sub(cross(d, f), t_i);
 
-// per lane, in bond order: the stored state, then the force on i (reaction on j) and both torques
-_Pragma("clang loop unroll(full)") for (int k = 0; k < 8; ++k) {
-    if (!ok[k] || !(dist[k] > 0.0f)) continue;
-    const int b = b0 + k;
-    if (broken[k]) {
-        bact[b] = 0;
-        bfn[b] = 0.0f; bmn[b] = 0.0f;
-        bft[3 * b] = 0.0f; bft[3 * b + 1] = 0.0f; bft[3 * b + 2] = 0.0f;
-        bmt[3 * b] = 0.0f; bmt[3 * b + 1] = 0.0f; bmt[3 * b + 2] = 0.0f;
-        continue;
-    }
-    bnorm[3 * b] = n.x[k]; bnorm[3 * b + 1] = n.y[k]; bnorm[3 * b + 2] = n.z[k];
-    bfn[b] = fn_s[k]; bmn[b] = mn_s[k];
-    bft[3 * b] = ft.x[k]; bft[3 * b + 1] = ft.y[k]; bft[3 * b + 2] = ft.z[k];
-    bmt[3 * b] = mt.x[k]; bmt[3 * b + 1] = mt.y[k]; bmt[3 * b + 2] = mt.z[k];
+// the force on i (reaction on j) and both torques, added lane by lane in bond order
+auto scatter = [&](int k) {
     float* fi = frc + 3 * I[k]; float* fj = frc + 3 * J[k];
     fi[0] += f.x[k]; fi[1] += f.y[k]; fi[2] += f.z[k];
     fj[0] -= f.x[k]; fj[1] -= f.y[k]; fj[2] -= f.z[k];
     float* ti = trq + 3 * I[k]; float* tj = trq + 3 * J[k];
     ti[0] += t_i.x[k]; ti[1] += t_i.y[k]; ti[2] += t_i.z[k];
-    tj[0] += t_j.x[k]; tj[1] += t_j.y[k]; tj[2] += t_j.z[k];
+    tj[0] += t_j.x[k]; tj[1] += t_j.y[k]; tj[2] += t_j.z[k]; };
+int all_kept = full;
+_Pragma("clang loop unroll(full)") for (int k = 0; k < 8; ++k) all_kept &= ok[k] & (dist[k] > 0.0f) & (broken[k] == 0);
+if (all_kept) {
+    // eight intact bonds: the state stored as vectors (SoA to AoS by shuffles)
+    auto put3 = [&](float* base, const v3f& u) {
+        const f8 r0 = __builtin_shufflevector(__builtin_shufflevector(u.x, u.y, 0, 8, -1, 1, 9, -1, 2, 10), u.z,
+                                              0, 1, 8, 3, 4, 9, 6, 7);
+        const f8 r1 = __builtin_shufflevector(__builtin_shufflevector(u.x, u.y, -1, 3, 11, -1, 4, 12, -1, 5), u.z,
+                                              10, 1, 2, 11, 4, 5, 12, 7);
+        const f8 r2 = __builtin_shufflevector(__builtin_shufflevector(u.x, u.y, 13, -1, 6, 14, -1, 7, 15, -1), u.z,
+                                              0, 13, 2, 3, 14, 5, 6, 15);
+        __builtin_memcpy(base + 3 * b0, &r0, sizeof(r0));
+        __builtin_memcpy(base + 3 * b0 + 8, &r1, sizeof(r1));
+        __builtin_memcpy(base + 3 * b0 + 16, &r2, sizeof(r2)); };
+    put3(bnorm, n);
+    put3(bft, ft);
+    put3(bmt, mt);
+    __builtin_memcpy(bfn + b0, &fn_s, sizeof(fn_s));
+    __builtin_memcpy(bmn + b0, &mn_s, sizeof(mn_s));
+    _Pragma("clang loop unroll(full)") for (int k = 0; k < 8; ++k) scatter(k);
+} else {
+    // per lane: skipped, broken (for good: the stored state zeroed) or intact
+    _Pragma("clang loop unroll(full)") for (int k = 0; k < 8; ++k) {
+        if (!ok[k] || !(dist[k] > 0.0f)) continue;
+        const int b = b0 + k;
+        if (broken[k]) {
+            bact[b] = 0;
+            bfn[b] = 0.0f; bmn[b] = 0.0f;
+            bft[3 * b] = 0.0f; bft[3 * b + 1] = 0.0f; bft[3 * b + 2] = 0.0f;
+            bmt[3 * b] = 0.0f; bmt[3 * b + 1] = 0.0f; bmt[3 * b + 2] = 0.0f;
+            continue;
+        }
+        bnorm[3 * b] = n.x[k]; bnorm[3 * b + 1] = n.y[k]; bnorm[3 * b + 2] = n.z[k];
+        bfn[b] = fn_s[k]; bmn[b] = mn_s[k];
+        bft[3 * b] = ft.x[k]; bft[3 * b + 1] = ft.y[k]; bft[3 * b + 2] = ft.z[k];
+        bmt[3 * b] = mt.x[k]; bmt[3 * b + 1] = mt.y[k]; bmt[3 * b + 2] = mt.z[k];
+        scatter(k);
+    }
 }
 }
 #endif
