@@ -2,14 +2,16 @@
 """What each part of the parallel-bond kernel costs on the CPU: the kernel with one part taken out.
 
 A bonded leaf bed (``benchmarks/bonded_throughput.py``, round(N / 202) coarse one-bud-two-leaves
-templates) settles for ``--warmup`` steps; then the engine's bond kernel
-(``demcal.dem.bonds.bond_kernel``, scatter, float64 kinematics, no damping) and copies of it with
-one part removed are launched on that state, ``--reps`` launches per window, the variants taking
+templates) settles for ``--warmup`` steps; then the engine's CPU bond kernel (``engine``: the
+eight-lane kernel of ``demcal.dem.bond_lanes`` that ``bonds.bond_launch`` picks), the scalar
+kernel (``scalar``: ``demcal.dem.bonds.bond_kernel``, scatter, float64 kinematics, no damping, what
+the CPU ran before the lanes and CUDA still runs) and copies of the scalar kernel with one part
+removed are launched on that state, ``--reps`` launches per window, the variants taking
 turns window by window (``--rounds`` windows each), the bond state restored before each window.
 Process CPU ns per bond: the best and the median window of each variant.
 
 Variants (each a diagnostic, physically wrong on purpose, never used by the engine):
-``reference`` the engine's kernel as a copy (must time as ``engine``); ``no_carry_tangential`` the
+``reference`` the scalar kernel as a copy (must time as ``scalar``); ``no_carry_tangential`` the
 stored shear force and bending moment not turned with the bond (the normal force and twist moment
 are signed magnitudes along the bond's normal and need no carry); ``no_tilt`` only their turn about
 the normal by the mean spin; ``no_spin`` only their turn from the last normal to the new one; ``float32_kinematics`` relative
@@ -288,10 +290,10 @@ BOND_STATE = ("bond_active", "bond_normal", "bond_normal_force_s", "bond_shear_f
 class Timed:
     """One kernel on the bed, its launch recorded; `window` restores the state it writes and times `reps` launches."""
 
-    def __init__(self, sim, kernel, inputs, state: dict):
+    def __init__(self, sim, kernel, inputs, state: dict, dim: int | None = None):
         self.state = state   # array -> saved values
-        self.cmd = ReplayLaunch(wp.launch(kernel, dim=sim.state.n_bonds_used, inputs=inputs, device=sim.device,
-                                          record_cmd=True))
+        dim = sim.state.n_bonds_used if dim is None else dim
+        self.cmd = ReplayLaunch(wp.launch(kernel, dim=dim, inputs=inputs, device=sim.device, record_cmd=True))
         self.times: list[float] = []
 
     def window(self, reps: int) -> None:
@@ -327,7 +329,9 @@ def main(argv=None) -> int:
                   st.force, st.torque]
         inputs = [m.bond_pairs, st.bond_active, st.bond_normal, st.bond_normal_force_s, st.bond_shear_force,
                   st.bond_twist_moment_s, st.bond_bend_moment, *common]
-        kernels = {"engine": Timed(sim, bonds.bond_kernel(True, False, False), bonds.bond_kernel_inputs(sim), saved)}
+        lanes, lanes_dim, lanes_inputs = bonds.bond_launch(sim)
+        kernels = {"engine": Timed(sim, lanes, lanes_inputs, saved, lanes_dim),
+                   "scalar": Timed(sim, bonds.bond_kernel(True, False, False), bonds.bond_kernel_inputs(sim), saved)}
         for name, flags in VARIANTS.items():
             if not a.only or name in a.only or name == "reference":
                 kernels[name] = Timed(sim, variant(**flags), inputs, saved)
@@ -352,7 +356,7 @@ def main(argv=None) -> int:
     ref = best["reference"]
     print(json.dumps({"benchmark": "demcal bond kernel ablation (CPU ns per bond)", "n_spheres": sim.n_active,
                       "n_bonds": nb, "ns_per_bond": best, "median_ns_per_bond": median,
-                      "saved_ns_per_bond": {k: ref - v for k, v in best.items() if k not in ("engine", "reference")},
+                      "saved_ns_per_bond": {k: ref - v for k, v in best.items() if k not in ("engine", "scalar", "reference")},
                       "machine": throughput.machine_info()}, indent=2))
     return 0
 
