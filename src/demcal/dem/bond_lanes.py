@@ -221,7 +221,7 @@ auto scatter = [&](int k) {
     ti[0] += t_i.x[k]; ti[1] += t_i.y[k]; ti[2] += t_i.z[k];
     tj[0] += t_j.x[k]; tj[1] += t_j.y[k]; tj[2] += t_j.z[k]; };
 int all_kept = full;
-_Pragma("clang loop unroll(full)") for (int k = 0; k < 8; ++k) all_kept &= ok[k] & (dist[k] > 0.0f) & (broken[k] == 0);
+_Pragma("clang loop unroll(full)") for (int k = 0; k < 8; ++k) all_kept &= ok[k] & !(dist[k] <= 0.0f) & (broken[k] == 0);
 if (all_kept) {
     // eight intact bonds: the state stored as vectors (SoA to AoS by shuffles)
     auto put3 = [&](float* base, const v3f& u) {
@@ -243,7 +243,7 @@ if (all_kept) {
 } else {
     // per lane: skipped, broken (for good: the stored state zeroed) or intact
     _Pragma("clang loop unroll(full)") for (int k = 0; k < 8; ++k) {
-        if (!ok[k] || !(dist[k] > 0.0f)) continue;
+        if (!ok[k] || dist[k] <= 0.0f) continue;  // coincident centres: nothing stored (as bonds.bond_kernel)
         const int b = b0 + k;
         if (broken[k]) {
             bact[b] = 0;
