@@ -26,7 +26,9 @@ The default ``--warmup 300`` times the bed in free fall, every bond force exactl
 
     python benchmarks/bond_kernel_ablation.py --n 10000
 
-prints one JSON document: ns per bond of each variant and its difference to ``reference``.
+prints one JSON document: ns per bond of each variant and its difference to ``reference``, and how
+far one launch of ``engine`` and of ``scalar`` on the same state differ (per written array, the largest
+difference over the largest value: float32 rounding, the two compiled with different contractions).
 """
 
 from __future__ import annotations
@@ -296,10 +298,14 @@ class Timed:
         self.cmd = ReplayLaunch(wp.launch(kernel, dim=dim, inputs=inputs, device=sim.device, record_cmd=True))
         self.times: list[float] = []
 
-    def window(self, reps: int) -> None:
+    def once(self) -> None:
+        """The saved state restored, one launch."""
         for arr, v in self.state.items():
             arr.assign(v)
         self.cmd.launch()
+
+    def window(self, reps: int) -> None:
+        self.once()
         c0 = time.process_time()
         for _ in range(reps):
             self.cmd.launch()
@@ -346,6 +352,14 @@ def main(argv=None) -> int:
             kernels["third_round"] = Timed(sim, third_round(), [
                 m.bond_pairs, st.bond_active, vec["bond_normal_force"], st.bond_shear_force, vec["bond_twist_moment"],
                 st.bond_bend_moment, *common], old)
+        # the engine's lanes against the scalar kernel: one launch each on the same state
+        outs = {}
+        for name in ("scalar", "engine"):
+            kernels[name].once()
+            outs[name] = {k: getattr(st, k).numpy().astype(np.float64) for k in BOND_STATE}
+        lanes_vs_scalar = {k: float(np.abs(outs["engine"][k] - outs["scalar"][k]).max()
+                                    / max(float(np.abs(outs["scalar"][k]).max()), 1e-300)) for k in BOND_STATE}
+        loaded = int(np.count_nonzero(saved[st.bond_normal_force_s][:nb]))
         for _ in range(a.rounds):   # the kernels take turns, window by window
             for t in kernels.values():
                 t.window(a.reps)
@@ -355,7 +369,8 @@ def main(argv=None) -> int:
     median = {k: float(np.median(t.times)) * 1e9 / nb for k, t in kernels.items()}
     ref = best["reference"]
     print(json.dumps({"benchmark": "demcal bond kernel ablation (CPU ns per bond)", "n_spheres": sim.n_active,
-                      "n_bonds": nb, "ns_per_bond": best, "median_ns_per_bond": median,
+                      "n_bonds": nb, "loaded_bonds": loaded, "ns_per_bond": best,
+                      "lanes_vs_scalar_max_difference_over_max_value": lanes_vs_scalar, "median_ns_per_bond": median,
                       "saved_ns_per_bond": {k: ref - v for k, v in best.items() if k not in ("engine", "scalar", "reference")},
                       "machine": throughput.machine_info()}, indent=2))
     return 0

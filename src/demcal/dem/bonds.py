@@ -114,7 +114,10 @@ def bond_kernel(kinematics64: bool, damping: bool, gather: bool):
     kinematics64: relative motion from the float64 state (bonded models carry it), else from the
     float32 arrays widened; damping: viscous bond damping on; gather: write the bond's force and
     torques (``bond_force``, ``bond_torque_i``, ``bond_torque_j``) for the integrator to sum, else add
-    them into ``force``/``torque``."""
+    them into ``force``/``torque``.
+
+    On the CPU a scatter, undamped, float64-state configuration runs ``demcal.dem.bond_lanes`` instead
+    (the same arithmetic eight bonds at a time in SIMD lanes); ``bond_launch`` picks the kernel."""
     K64 = bool(kinematics64)
     DAMP = bool(damping)
     GATHER = bool(gather)
