@@ -24,7 +24,7 @@ a box whose middle is 9 deg from the target). The JSON names the sets and respon
 
     python benchmarks/calibration_strategies.py [--seeds 10] [--noise 0.25 2 5] [--jobs 2]
         [--responses tuning|heldout|all|NAME ...] [--strategies surrogate paper]
-        [--margin DEG] [--max-runs N] [--shared-noise]
+        [--margin DEG] [--max-runs N] [--shared-noise] [--surrogate-options JSON]
 """
 
 from __future__ import annotations
@@ -132,7 +132,7 @@ def tolerance_for(noise_sd: float, margin: float | None = None) -> float:
 
 
 def config(strategy: str, shape: str, noise_sd: float, seed: int, margin: float | None = None,
-           max_runs: int = 60, shared_noise: bool = False) -> dict:
+           max_runs: int = 60, shared_noise: bool = False, options: dict | None = None) -> dict:
     margin = margin_for(noise_sd, margin)
     data = {
         "runner": "calibration_strategies:response",
@@ -145,15 +145,15 @@ def config(strategy: str, shape: str, noise_sd: float, seed: int, margin: float 
         "verification": {"margin_deg": margin},
     }
     if strategy == "surrogate":
-        data["strategy"] = {"name": "surrogate", "max_runs": max_runs, "batch": 2}
+        data["strategy"] = {"name": "surrogate", "max_runs": max_runs, "batch": 2, **(options or {})}
     else:
         data["strategy"] = {"name": "paper"}
         data["execution"] = {"on_failure": "continue"}
     return data
 
 
-def one_study(job: tuple[str, str, float, int, float | None, int, bool]) -> dict:
-    strategy, shape, noise_sd, seed, margin_given, max_runs, shared_noise = job
+def one_study(job: tuple[str, str, float, int, float | None, int, bool, dict]) -> dict:
+    strategy, shape, noise_sd, seed, margin_given, max_runs, shared_noise, options = job
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from demcal.doe import equivalence_test
     from demcal.study.config import parse_study_config
@@ -161,7 +161,8 @@ def one_study(job: tuple[str, str, float, int, float | None, int, bool]) -> dict
 
     margin = margin_for(noise_sd, margin_given)
     tolerance = tolerance_for(noise_sd, margin_given)
-    cfg = parse_study_config(config(strategy, shape, noise_sd, seed, margin_given, max_runs, shared_noise))
+    cfg = parse_study_config(config(strategy, shape, noise_sd, seed, margin_given, max_runs, shared_noise,
+                                    options))
     started = time.perf_counter()
     out: dict = {"strategy": strategy, "shape": shape, "noise_sd": noise_sd, "seed": seed}
     with tempfile.TemporaryDirectory() as tmp:
@@ -237,6 +238,22 @@ def summarise(rows: list[dict], strategy: str, noise_sd: float, margin_given: fl
     return summary
 
 
+def _options(text: str) -> dict:
+    """--surrogate-options: a JSON object of surrogate strategy keys (name, max_runs and batch are the
+    benchmark's own)."""
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise argparse.ArgumentTypeError(f"not JSON ({exc}); give an object such as '{{\"trend\": true}}'") from None
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError("give a JSON object of [strategy] keys, such as '{\"trend\": true}'")
+    taken = sorted(set(value) & {"name", "max_runs", "batch"})
+    if taken:
+        raise argparse.ArgumentTypeError(f"{', '.join(taken)}: set by the benchmark itself (--max-runs; batch 2); leave "
+                                         "them out")
+    return value
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=10, help="study seeds per response and noise level")
@@ -256,10 +273,23 @@ def main() -> None:
                          "evening); default: a noise stream per response, so the studies are independent")
     ap.add_argument("--progress", action="store_true", help="print each finished study as a JSON line on stderr")
     ap.add_argument("--rows", type=Path, default=None, help="also write every study's row to this JSON file")
+    ap.add_argument("--surrogate-options", type=_options, default={}, metavar="JSON",
+                    help="more [strategy] keys for the surrogate, as a JSON object, e.g. '{\"trend\": true}' or "
+                         "'{\"kernel_nu\": 1.5}' (checked by the strategy's own options model)")
     a = ap.parse_args()
+    if a.surrogate_options:  # checked once, before any study, by the strategy's options model
+        from pydantic import ValidationError
+
+        from demcal.study.strategies.surrogate import Options
+
+        try:
+            Options(**a.surrogate_options)
+        except ValidationError as exc:
+            ap.error("--surrogate-options: " + "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}"
+                                                         for e in exc.errors()))
     a.sets = [r for r in a.responses if r in RESPONSE_SETS]
     a.responses = list(dict.fromkeys(s for r in a.responses for s in RESPONSE_SETS.get(r, (r,))))
-    jobs = [(strategy, shape, noise, a.first_seed + i, a.margin, a.max_runs, a.shared_noise) for strategy in a.strategies for noise in a.noise
+    jobs = [(strategy, shape, noise, a.first_seed + i, a.margin, a.max_runs, a.shared_noise, a.surrogate_options) for strategy in a.strategies for noise in a.noise
             for shape in a.responses for i in range(a.seeds)]
     started = time.perf_counter()
     load_start = list(os.getloadavg())
@@ -279,7 +309,8 @@ def main() -> None:
            "responses": a.responses,
            "tuning_set": [s for s in a.responses if s in TUNING], "heldout_set": [s for s in a.responses if s in HELDOUT],
            "seeds_per_response": a.seeds, "study_seeds": [a.first_seed, a.first_seed + a.seeds - 1],
-           "batch": 2, "surrogate_max_runs": a.max_runs, "noise_streams": "shared" if a.shared_noise else "per response", "margin_given_deg": a.margin, "results": results,
+           "batch": 2, "surrogate_max_runs": a.max_runs, "noise_streams": "shared" if a.shared_noise else "per response", "margin_given_deg": a.margin,
+           "surrogate_options": a.surrogate_options, "results": results,
            "wall_time_s": round(time.perf_counter() - started, 1),
            "date": time.strftime("%Y-%m-%d %H:%M"),
            "machine": {"python": platform.python_version(), "cpu_count": os.cpu_count(), "jobs": a.jobs,
