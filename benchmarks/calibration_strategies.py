@@ -251,6 +251,15 @@ def _options(text: str) -> dict:
     if taken:
         raise argparse.ArgumentTypeError(f"{', '.join(taken)}: set by the benchmark itself (--max-runs; batch 2); leave "
                                          "them out")
+    from pydantic import ValidationError
+
+    from demcal.study.strategies.surrogate import Options
+
+    try:  # checked once, before any study, by the strategy's own options model
+        Options(**value)
+    except ValidationError as exc:
+        raise argparse.ArgumentTypeError("; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}"
+                                                   for e in exc.errors())) from None
     return value
 
 
@@ -277,20 +286,10 @@ def main() -> None:
                     help="more [strategy] keys for the surrogate, as a JSON object, e.g. '{\"trend\": true}' or "
                          "'{\"kernel_nu\": 1.5}' (checked by the strategy's own options model)")
     a = ap.parse_args()
-    if a.surrogate_options:  # checked once, before any study, by the strategy's options model
-        from pydantic import ValidationError
-
-        from demcal.study.strategies.surrogate import Options
-
-        try:
-            Options(**a.surrogate_options)
-        except ValidationError as exc:
-            ap.error("--surrogate-options: " + "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}"
-                                                         for e in exc.errors()))
     a.sets = [r for r in a.responses if r in RESPONSE_SETS]
     a.responses = list(dict.fromkeys(s for r in a.responses for s in RESPONSE_SETS.get(r, (r,))))
-    jobs = [(strategy, shape, noise, a.first_seed + i, a.margin, a.max_runs, a.shared_noise, a.surrogate_options) for strategy in a.strategies for noise in a.noise
-            for shape in a.responses for i in range(a.seeds)]
+    jobs = [(strategy, shape, noise, a.first_seed + i, a.margin, a.max_runs, a.shared_noise, a.surrogate_options)
+            for strategy in a.strategies for noise in a.noise for shape in a.responses for i in range(a.seeds)]
     started = time.perf_counter()
     load_start = list(os.getloadavg())
     rows = []
