@@ -201,3 +201,43 @@ def test_shipped_one_bud_one_leaf_aligned_is_one_body():
     with pytest.warns(DemcalWarning, match="stray"):
         t = fill_mesh(builtin_mesh_path("one_bud_one_leaf"), R)
     assert t.n_bodies == 1
+
+
+def _two_shells(second_extents_mm, invert_second):
+    first = trimesh.creation.box(extents=[0.01, 0.008, 0.001])
+    second = trimesh.creation.box(extents=np.asarray(second_extents_mm) * 1e-3)
+    second.apply_translation([0.0, 0.015, 0.0])
+    if invert_second:
+        second.invert()
+    return trimesh.util.concatenate([first, second])
+
+
+@pytest.mark.parametrize("second_mm", [(10.0, 8.0, 1.0), (6.0, 5.0, 1.0)])
+def test_a_shell_with_inverted_normals_is_filled_like_an_outward_one(second_mm):
+    # a scan of two shells exported with mixed normals: the inverted one is still solid material.
+    # Equal shells summed to ~0 volume (the alignment divided by it: "mesh is open (0 boundary edges)");
+    # unequal ones turned the pair on edge and skipped the inverted shell.
+    good = fill_mesh(_two_shells(second_mm, False), R)
+    mixed = fill_mesh(_two_shells(second_mm, True), R)
+    alone = [fill_mesh(trimesh.creation.box(extents=[0.01, 0.008, 0.001]), R),
+             fill_mesh(trimesh.creation.box(extents=np.asarray(second_mm) * 1e-3), R)]
+    assert mixed.n_spheres == good.n_spheres
+    assert abs(mixed.n_spheres / (alone[0].n_spheres + alone[1].n_spheres) - 1) < 0.05  # lattice offsets differ
+    assert mixed.n_bodies == 2
+    assert mixed.bounding_size[2] <= 0.001 + 1e-12  # still flat: thinnest axis is the 1 mm thickness
+
+
+def test_a_cavity_stays_a_cavity_when_the_whole_mesh_is_inverted():
+    outer = trimesh.creation.box(extents=[0.01, 0.008, 0.002])
+    cavity = trimesh.creation.box(extents=[0.006, 0.004, 0.001])
+    cavity.invert()  # faces inwards: a hollow
+    hollow = trimesh.util.concatenate([outer, cavity])
+    inverted = hollow.copy()
+    inverted.invert()
+    solid = fill_mesh(outer, R, align=False, recentre=False)
+    t = fill_mesh(hollow, R, align=False, recentre=False)
+    t_inv = fill_mesh(inverted, R, align=False, recentre=False)
+    assert t_inv.n_spheres == t.n_spheres < solid.n_spheres
+    # no centre inside the cavity (|x| < 3, |y| < 2, |z| < 0.5 mm)
+    inside = np.all(np.abs(t_inv.centres) < [0.003, 0.002, 0.0005], axis=1)
+    assert not np.any(inside)

@@ -110,11 +110,68 @@ def check_closed_mesh(mesh: trimesh.Trimesh, what: str = "mesh") -> trimesh.Trim
         )
     if not m.is_winding_consistent:
         trimesh.repair.fix_winding(m)
-    if m.volume < 0:
-        m.invert()
+    m = _orient_bodies(m)
     if not m.volume > 0:
         raise DemcalError("the mesh encloses no volume; export the scan as a closed solid", field=what)
     return m
+
+
+def _orient_bodies(m: trimesh.Trimesh) -> trimesh.Trimesh:
+    """``m`` (watertight, each body consistently wound) with every body facing outwards.
+
+    Each outermost body (one inside no other) whose signed volume is negative is inverted, and
+    with it the bodies nested inside it, which keep their sense relative to it (a cavity stays a
+    cavity). Inverting the whole mesh by the sign of its total volume is not enough for a scan of
+    several shells exported with mixed normals: an inverted shell counts as negative volume, the
+    alignment then turns the leaf on edge, and the column fill skips that shell (or, for shells of
+    equal volume, the total is ~0 and the alignment divides by it).
+    """
+    n_labels, labels = _body_labels(m)
+    tri = m.triangles
+    signed = np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])) / 6.0
+    volume = np.bincount(labels, weights=signed, minlength=n_labels)
+    if n_labels == 1:
+        if volume[0] < 0:
+            m.invert()
+        return m
+    lo = np.full((n_labels, 3), np.inf)
+    hi = np.full((n_labels, 3), -np.inf)
+    np.minimum.at(lo, labels, tri.min(axis=1))
+    np.maximum.at(hi, labels, tri.max(axis=1))
+    # container[i]: the outermost body holding body i (i itself when i is outermost)
+    container = np.arange(n_labels)
+    holders: list[list[int]] = [[] for _ in range(n_labels)]
+    point = {k: tri[np.argmax(labels == k), 0] for k in range(n_labels)}
+    for j in range(n_labels):
+        inner = [i for i in range(n_labels) if i != j and np.all(lo[i] >= lo[j]) and np.all(hi[i] <= hi[j])]
+        if not inner:
+            continue
+        body = trimesh.Trimesh(m.vertices, m.faces[labels == j], process=False)
+        inside = body.contains(np.array([point[i] for i in inner]))
+        for i, yes in zip(inner, inside):
+            if yes:
+                holders[i].append(j)
+    for i in range(n_labels):
+        outer = [j for j in holders[i] if not holders[j]]
+        if outer:
+            container[i] = outer[0]
+    flip = (volume[container] < 0) & np.array([not holders[c] for c in container])
+    if np.any(flip):
+        faces = m.faces.copy()
+        faces[flip[labels]] = faces[flip[labels]][:, ::-1]
+        m = trimesh.Trimesh(m.vertices, faces, process=False)
+    return m
+
+
+def _body_labels(m: trimesh.Trimesh) -> tuple[int, np.ndarray]:
+    """Number of connected bodies (by shared edges) and each face's body label."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components as graph_components
+
+    pairs = m.face_adjacency
+    n = len(m.faces)
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    return graph_components(graph, directed=False)
 
 
 def lattice_columns(lower: np.ndarray, upper: np.ndarray, radius: float, origin: np.ndarray,
