@@ -241,3 +241,23 @@ def test_a_cavity_stays_a_cavity_when_the_whole_mesh_is_inverted():
     # no centre inside the cavity (|x| < 3, |y| < 2, |z| < 0.5 mm)
     inside = np.all(np.abs(t_inv.centres) < [0.003, 0.002, 0.0005], axis=1)
     assert not np.any(inside)
+
+
+def test_a_fill_of_tens_of_millions_of_spheres_is_refused_before_it_starts():
+    # 10 mm cube at r = 0.01 mm: 1.7e8 spheres in only 2.6e5 lattice columns (the columns bound passes);
+    # the fill used to run on until the memory ran out (a 30 x 12 x 1 mm slab: > 13 GB in 5 min)
+    cube = trimesh.creation.box(extents=[0.01] * 3)
+    with pytest.raises(DemcalError, match=r"sphere_radius: .*about 1\.77e\+08 spheres"):
+        fill_mesh(cube, 0.01e-3)
+
+
+def test_the_sphere_bound_counts_the_lattice_spheres(monkeypatch):
+    # the estimate is volume / lattice cell: a 10 mm cube at r = 0.25 mm holds 8000 cubic-lattice spheres
+    import demcal.particles.fill as fill_module
+
+    cube = trimesh.creation.box(extents=[0.01] * 3)
+    monkeypatch.setattr(fill_module, "MAX_FILL_SPHERES", 7999)
+    with pytest.raises(DemcalError, match=r"about 8e\+03 spheres \(at most 8e\+03\)"):
+        fill_mesh(cube, R, lattice="square")
+    monkeypatch.setattr(fill_module, "MAX_FILL_SPHERES", 8000)
+    assert fill_mesh(cube, R, lattice="square").n_spheres == 8000

@@ -33,6 +33,10 @@ LATTICES = ("hexagonal", "square")
 # Lattice columns (rays cast through the mesh) a fill may use: the paper's largest leaf at 0.25 mm
 # needs ~1e4; 4e6 means millions of spheres and minutes of ray casting.
 MAX_LATTICE_COLUMNS = 4e6
+# Spheres a fill may make: the columns bound alone lets a thick mesh take ~1e2 spheres per column
+# (a 30 x 12 x 1 mm slab at r = 0.01 mm: 6e7 spheres, > 13 GB before the bonds); 2e6 spheres
+# (~1 GB with their bonds) is 400 times the paper's largest template.
+MAX_FILL_SPHERES = 2e6
 # A bonded fragment of the fill holding less than this share of its spheres is a stray: a lone sphere
 # in a serration of the leaf margin narrower than the lattice spacing. Unbonded, it would enter the
 # simulation as a free grain, so the fill drops it (and says so).
@@ -281,6 +285,13 @@ def fill_mesh_centres(
     m = check_closed_mesh(mesh)
     lower, upper = m.bounds
     r = float(sphere_radius)
+    # volume per lattice sphere: 4 sqrt(2) r^3 (close packed), 8 r^3 (cubic)
+    n_estimate = m.volume / ((4.0 * np.sqrt(2.0) if lattice == "hexagonal" else 8.0) * r**3)
+    if not n_estimate <= MAX_FILL_SPHERES:
+        size = np.round(m.extents * 1e3, 3).tolist()
+        raise DemcalError(f"spheres of radius {r * 1e3:g} mm would fill the {size} mm mesh with about "
+                          f"{n_estimate:.3g} spheres (at most {MAX_FILL_SPHERES:.0e}): use a larger radius "
+                          "(the paper: 0.25 mm) or check the mesh unit", field="sphere_radius")
     origin = lower + r if lattice_origin is None else np.asarray(lattice_origin, dtype=np.float64)
     xy, kind = lattice_columns(lower, upper, r, origin, lattice)
     cols, zin, zout = column_intervals(m, xy)
