@@ -261,3 +261,19 @@ def test_the_sphere_bound_counts_the_lattice_spheres(monkeypatch):
         fill_mesh(cube, R, lattice="square")
     monkeypatch.setattr(fill_module, "MAX_FILL_SPHERES", 8000)
     assert fill_mesh(cube, R, lattice="square").n_spheres == 8000
+
+
+def test_a_scan_read_in_the_wrong_unit_is_named_with_the_unit_that_fits(tmp_path):
+    # a 30 x 12 x 1 mm leaf saved in cm and read as mm is 3 mm long: it filled silently as ~19 spheres
+    leaf = trimesh.creation.box(extents=[3.0, 1.2, 0.1])  # cm
+    leaf.export(tmp_path / "leaf_cm.stl")
+    with pytest.warns(DemcalWarning, match=r"3 x 1\.2 x 0\.1 mm.*pass --mesh-unit cm \(30 x 12 x 1 mm\)"):
+        fill_mesh(tmp_path / "leaf_cm.stl", R)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        t = fill_mesh(tmp_path / "leaf_cm.stl", R, mesh_unit="cm")
+    assert np.allclose(t.bounding_size[:2], [0.030, 0.012], atol=2 * R)
+    leaf.apply_scale(10.0)  # mm, read as cm: 300 mm long
+    leaf.export(tmp_path / "leaf_mm.stl")
+    with pytest.warns(DemcalWarning, match=r"300 x 120 x 10 mm.*pass --mesh-unit mm"):
+        fill_mesh(tmp_path / "leaf_mm.stl", 1e-3, mesh_unit="cm")

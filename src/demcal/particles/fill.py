@@ -41,6 +41,9 @@ MAX_FILL_SPHERES = 2e6
 # in a serration of the leaf margin narrower than the lattice spacing. Unbonded, it would enter the
 # simulation as a free grain, so the fill drops it (and says so).
 STRAY_FRAGMENT_SHARE = 0.01
+# Longest extent (mm) of a tea-shoot component: Table 1's means are 19.6-45.2 mm. A scan read in the
+# wrong unit is 10x off (cm taken for mm: a 30 mm leaf comes out 3 mm long, as a handful of spheres).
+PLAUSIBLE_LEAF_LENGTH_MM = (5.0, 200.0)
 
 
 def load_mesh(path: str | Path, mesh_unit: str = "mm") -> trimesh.Trimesh:
@@ -69,6 +72,21 @@ def load_mesh(path: str | Path, mesh_unit: str = "mm") -> trimesh.Trimesh:
     mesh.process()  # merge duplicate vertices, as trimesh.load(process=True) would
     mesh.apply_scale(_unit_scale(mesh_unit, "mesh_unit"))
     return mesh
+
+
+def _check_leaf_size(mesh: trimesh.Trimesh, mesh_unit: str, name: str) -> None:
+    """A DemcalWarning when the scan, read in ``mesh_unit``, is no size a tea leaf has (a unit mix-up)."""
+    extents_mm = np.asarray(mesh.extents) * 1e3
+    lo, hi = PLAUSIBLE_LEAF_LENGTH_MM
+    if lo <= extents_mm.max() <= hi:
+        return
+    scale = _unit_scale(mesh_unit, "mesh_unit")
+    fits = [u for u in ("m", "cm", "mm", "um") if lo <= extents_mm.max() * _unit_scale(u, "mesh_unit") / scale <= hi]
+    hint = (f"; if the file is in {fits[0]}, pass --mesh-unit {fits[0]} "
+            f"({' x '.join(f'{v:.3g}' for v in extents_mm * _unit_scale(fits[0], 'mesh_unit') / scale)} mm)"
+            if fits else "")
+    warn(f"read in {mesh_unit} (--mesh-unit) the mesh is {' x '.join(f'{v:.3g}' for v in extents_mm)} mm, "
+         f"outside the {lo:g}-{hi:g} mm of a tea leaf (Table 1: 19.6-45.2 mm long){hint}", field=name)
 
 
 def _check_stl(path: Path) -> None:
@@ -358,9 +376,14 @@ def fill_mesh(
     if isinstance(mesh, (str, Path)):
         name = name or Path(mesh).stem
         mesh = load_mesh(mesh, mesh_unit)
+        read_in = mesh_unit
     elif not isinstance(mesh, trimesh.Trimesh):
         raise DemcalError("mesh must be a trimesh.Trimesh or a path to an STL/OBJ/PLY file", field="mesh")
+    else:
+        read_in = None  # a trimesh is in metres already
     m = check_closed_mesh(mesh)
+    if read_in is not None:
+        _check_leaf_size(m, read_in, name)
     if align:
         m = align_to_principal_axes(m)
     centres = fill_mesh_centres(m, sphere_radius, lattice=lattice, lattice_origin=lattice_origin)
