@@ -2,6 +2,7 @@
 
 import json
 import math
+import os
 import statistics
 import subprocess
 import sys
@@ -147,3 +148,17 @@ def test_stiffer_than_diamond_is_an_error(tmp_path):
     p.write_text("diameter_mm,length_mm,force_n,length_change_mm,diameter_change_mm\n1.5,3,1e300,0.1,0.01\n")
     with pytest.raises(DemcalError, match="stiffer than diamond"):
         read_lab_csv(p)
+
+
+def test_one_reading_prints_no_nan_spread(tmp_path):
+    # one repeat: the sample sd (n - 1) is undefined; JSON says null, the table said "nan"
+    (tmp_path / "d.csv").write_text("mass_g,water_volume_ml,total_volume_ml\n5.1,50,56\n")
+    r = subprocess.run([sys.executable, "-m", "demcal.cli", "lab", "properties", str(tmp_path / "d.csv")],
+                       capture_output=True, text=True, cwd=ROOT, timeout=120, env={**os.environ, "COLUMNS": "200"})
+    assert r.returncode == 0, r.stderr
+    assert "nan" not in r.stdout.lower()
+    assert "n/a" in r.stdout and "one reading has no spread" in r.stdout
+    assert "850" in r.stdout  # 5.1 g / 6 mL, Eq. 1
+    r = subprocess.run([sys.executable, "-m", "demcal.cli", "lab", "properties", str(tmp_path / "d.csv"), "--json"],
+                       capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert json.loads(r.stdout)["density_kg_m3"] == {"mean": pytest.approx(850.0), "sd": None, "count": 1}

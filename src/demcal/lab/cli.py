@@ -5,6 +5,7 @@ The group is exported as ``app``; other lab commands (e.g. ``repose-photo``) joi
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import typer
@@ -41,5 +42,8 @@ def properties(
             ("Poisson's ratio", props.poisson_ratio, 1.0, "-", "Eq. 4  μ = |ε2|/|ε1|"))
     for name, s, scale, unit, eq in rows:
         if s is not None:
-            tab.add_row(name, f"{s.mean * scale:.4g}", f"{s.sd * scale:.3g}", str(s.count), unit, eq)
+            sd = f"{s.sd * scale:.3g}" if math.isfinite(s.sd) else "n/a"  # one reading: no spread
+            tab.add_row(name, f"{s.mean * scale:.4g}", sd, str(s.count), unit, eq)
     console.print(tab)
+    if any(s is not None and s.count < 2 for _, s, *_ in rows):
+        console.print("sd n/a: one reading has no spread; repeat the measurement (the paper: 10 repeats)")
