@@ -198,3 +198,13 @@ def test_unwritable_plot_fails_before_the_measurement(tmp_path, pile, monkeypatc
         main(["measure", "repose", str(path), "--plot", str(blocker / "side.png")])
     err = capsys.readouterr().err
     assert info.value.code == 2 and "--plot" in err and err.count("\n") == 1
+
+
+def test_a_pile_below_the_plate_says_how_many_particles_fell_below(pile):
+    # a pile exported with its plate at z = -50 mm, measured against the default plate_z = 0: the error
+    # said only "the largest linked group has 0 particles", not that every particle was under the plate
+    positions, radii = pile
+    with pytest.raises(DemcalError, match=rf"{len(radii)} of {len(radii)} particles lie below plate_z = 0 m"):
+        measure_repose_angle(positions - [0.0, 0.0, 0.05], radii)
+    m = measure_repose_angle(positions - [0.0, 0.0, 0.05], radii, plate_z=-0.05)
+    assert m.angle_deg == pytest.approx(measure_repose_angle(positions, radii).angle_deg, abs=1e-9)

@@ -447,9 +447,12 @@ def measure_repose_angle(
     pile_pos, pile_r = positions[members], radii[members]
     pile_height = float(np.max(pile_pos[:, 2] + pile_r)) - plate_z if pile_pos.size else 0.0
     if pile_pos.shape[0] < 10 or pile_height < 2.0 * diameter:
+        below = int(np.sum(positions[:, 2] < plate_z - radii))  # pile_members' test for "fallen off"
+        where = (f"; {below} of {len(radii)} particles lie below plate_z = {plate_z:g} m (lowest centre at "
+                 f"z = {float(positions[:, 2].min()):.4g} m)" if below else "")
         raise DemcalError(
             f"no pile found: the largest linked group has {pile_pos.shape[0]} particles and is "
-            f"{pile_height * 1e3:.2f} mm high (< 2 median diameters = {2e3 * diameter:.2f} mm); "
+            f"{pile_height * 1e3:.2f} mm high (< 2 median diameters = {2e3 * diameter:.2f} mm){where}; "
             "check plate_z and that the positions are the settled pile in metres",
             field="positions",
         )
