@@ -303,6 +303,8 @@ def fill_mesh_centres(
     m = check_closed_mesh(mesh)
     lower, upper = m.bounds
     r = float(sphere_radius)
+    origin = lower + r if lattice_origin is None else np.asarray(lattice_origin, dtype=np.float64)
+    xy, kind = lattice_columns(lower, upper, r, origin, lattice)
     # volume per lattice sphere: 4 sqrt(2) r^3 (close packed), 8 r^3 (cubic)
     n_estimate = m.volume / ((4.0 * np.sqrt(2.0) if lattice == "hexagonal" else 8.0) * r**3)
     if not n_estimate <= MAX_FILL_SPHERES:
@@ -310,8 +312,6 @@ def fill_mesh_centres(
         raise DemcalError(f"spheres of radius {r * 1e3:g} mm would fill the {size} mm mesh with about "
                           f"{n_estimate:.3g} spheres (at most {MAX_FILL_SPHERES:.0e}): use a larger radius "
                           "(the paper: 0.25 mm) or check the mesh unit", field="sphere_radius")
-    origin = lower + r if lattice_origin is None else np.asarray(lattice_origin, dtype=np.float64)
-    xy, kind = lattice_columns(lower, upper, r, origin, lattice)
     cols, zin, zout = column_intervals(m, xy)
     hz = layer_spacing(r, lattice)
     period = 2 if lattice == "hexagonal" else 1
