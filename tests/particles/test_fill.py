@@ -201,3 +201,79 @@ def test_shipped_one_bud_one_leaf_aligned_is_one_body():
     with pytest.warns(DemcalWarning, match="stray"):
         t = fill_mesh(builtin_mesh_path("one_bud_one_leaf"), R)
     assert t.n_bodies == 1
+
+
+def _two_shells(second_extents_mm, invert_second):
+    first = trimesh.creation.box(extents=[0.01, 0.008, 0.001])
+    second = trimesh.creation.box(extents=np.asarray(second_extents_mm) * 1e-3)
+    second.apply_translation([0.0, 0.015, 0.0])
+    if invert_second:
+        second.invert()
+    return trimesh.util.concatenate([first, second])
+
+
+@pytest.mark.parametrize("second_mm", [(10.0, 8.0, 1.0), (6.0, 5.0, 1.0)])
+def test_a_shell_with_inverted_normals_is_filled_like_an_outward_one(second_mm):
+    # a scan of two shells exported with mixed normals: the inverted one is still solid material.
+    # Equal shells summed to ~0 volume (the alignment divided by it: "mesh is open (0 boundary edges)");
+    # unequal ones turned the pair on edge and skipped the inverted shell.
+    good = fill_mesh(_two_shells(second_mm, False), R)
+    mixed = fill_mesh(_two_shells(second_mm, True), R)
+    alone = [fill_mesh(trimesh.creation.box(extents=[0.01, 0.008, 0.001]), R),
+             fill_mesh(trimesh.creation.box(extents=np.asarray(second_mm) * 1e-3), R)]
+    assert mixed.n_spheres == good.n_spheres
+    assert abs(mixed.n_spheres / (alone[0].n_spheres + alone[1].n_spheres) - 1) < 0.05  # lattice offsets differ
+    assert mixed.n_bodies == 2
+    assert mixed.bounding_size[2] <= 0.001 + 1e-12  # still flat: thinnest axis is the 1 mm thickness
+
+
+def test_a_cavity_stays_a_cavity_when_the_whole_mesh_is_inverted():
+    outer = trimesh.creation.box(extents=[0.01, 0.008, 0.002])
+    cavity = trimesh.creation.box(extents=[0.006, 0.004, 0.001])
+    cavity.invert()  # faces inwards: a hollow
+    hollow = trimesh.util.concatenate([outer, cavity])
+    inverted = hollow.copy()
+    inverted.invert()
+    solid = fill_mesh(outer, R, align=False, recentre=False)
+    t = fill_mesh(hollow, R, align=False, recentre=False)
+    t_inv = fill_mesh(inverted, R, align=False, recentre=False)
+    assert t_inv.n_spheres == t.n_spheres < solid.n_spheres
+    # no centre inside the cavity (|x| < 3, |y| < 2, |z| < 0.5 mm)
+    inside = np.all(np.abs(t_inv.centres) < [0.003, 0.002, 0.0005], axis=1)
+    assert not np.any(inside)
+
+
+def test_a_fill_of_tens_of_millions_of_spheres_is_refused_before_it_starts():
+    # 10 mm cube at r = 0.01 mm: 1.7e8 spheres in only 2.6e5 lattice columns (the columns bound passes);
+    # the fill used to run on until the memory ran out (a 30 x 12 x 1 mm slab: > 13 GB in 5 min)
+    cube = trimesh.creation.box(extents=[0.01] * 3)
+    with pytest.raises(DemcalError, match=r"sphere_radius: .*about 1\.77e\+08 spheres"):
+        fill_mesh(cube, 0.01e-3)
+
+
+def test_the_sphere_bound_counts_the_lattice_spheres(monkeypatch):
+    # the estimate is volume / lattice cell: a 10 mm cube at r = 0.25 mm holds 8000 cubic-lattice spheres
+    import demcal.particles.fill as fill_module
+
+    cube = trimesh.creation.box(extents=[0.01] * 3)
+    monkeypatch.setattr(fill_module, "MAX_FILL_SPHERES", 7999)
+    with pytest.raises(DemcalError, match=r"about 8e\+03 spheres \(at most 8e\+03\)"):
+        fill_mesh(cube, R, lattice="square")
+    monkeypatch.setattr(fill_module, "MAX_FILL_SPHERES", 8000)
+    assert fill_mesh(cube, R, lattice="square").n_spheres == 8000
+
+
+def test_a_scan_read_in_the_wrong_unit_is_named_with_the_unit_that_fits(tmp_path):
+    # a 30 x 12 x 1 mm leaf saved in cm and read as mm is 3 mm long: it filled silently as ~19 spheres
+    leaf = trimesh.creation.box(extents=[3.0, 1.2, 0.1])  # cm
+    leaf.export(tmp_path / "leaf_cm.stl")
+    with pytest.warns(DemcalWarning, match=r"3 x 1\.2 x 0\.1 mm.*pass --mesh-unit cm \(30 x 12 x 1 mm\)"):
+        fill_mesh(tmp_path / "leaf_cm.stl", R)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        t = fill_mesh(tmp_path / "leaf_cm.stl", R, mesh_unit="cm")
+    assert np.allclose(t.bounding_size[:2], [0.030, 0.012], atol=2 * R)
+    leaf.apply_scale(10.0)  # mm, read as cm: 300 mm long
+    leaf.export(tmp_path / "leaf_mm.stl")
+    with pytest.warns(DemcalWarning, match=r"300 x 120 x 10 mm.*pass --mesh-unit mm"):
+        fill_mesh(tmp_path / "leaf_mm.stl", 1e-3, mesh_unit="cm")

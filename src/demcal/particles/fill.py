@@ -33,10 +33,17 @@ LATTICES = ("hexagonal", "square")
 # Lattice columns (rays cast through the mesh) a fill may use: the paper's largest leaf at 0.25 mm
 # needs ~1e4; 4e6 means millions of spheres and minutes of ray casting.
 MAX_LATTICE_COLUMNS = 4e6
+# Spheres a fill may make: the columns bound alone lets a thick mesh take ~1e2 spheres per column
+# (a 30 x 12 x 1 mm slab at r = 0.01 mm: 6e7 spheres, > 13 GB before the bonds); 2e6 spheres
+# (~1 GB with their bonds) is 400 times the paper's largest template.
+MAX_FILL_SPHERES = 2e6
 # A bonded fragment of the fill holding less than this share of its spheres is a stray: a lone sphere
 # in a serration of the leaf margin narrower than the lattice spacing. Unbonded, it would enter the
 # simulation as a free grain, so the fill drops it (and says so).
 STRAY_FRAGMENT_SHARE = 0.01
+# Longest extent (mm) of a tea-shoot component: Table 1's means are 19.6-45.2 mm. A scan read in the
+# wrong unit is 10x off (cm taken for mm: a 30 mm leaf comes out 3 mm long, as a handful of spheres).
+PLAUSIBLE_LEAF_LENGTH_MM = (5.0, 200.0)
 
 
 def load_mesh(path: str | Path, mesh_unit: str = "mm") -> trimesh.Trimesh:
@@ -65,6 +72,21 @@ def load_mesh(path: str | Path, mesh_unit: str = "mm") -> trimesh.Trimesh:
     mesh.process()  # merge duplicate vertices, as trimesh.load(process=True) would
     mesh.apply_scale(_unit_scale(mesh_unit, "mesh_unit"))
     return mesh
+
+
+def _check_leaf_size(mesh: trimesh.Trimesh, mesh_unit: str, name: str) -> None:
+    """A DemcalWarning when the scan, read in ``mesh_unit``, is no size a tea leaf has (a unit mix-up)."""
+    extents_mm = np.asarray(mesh.extents) * 1e3
+    lo, hi = PLAUSIBLE_LEAF_LENGTH_MM
+    if lo <= extents_mm.max() <= hi:
+        return
+    scale = _unit_scale(mesh_unit, "mesh_unit")
+    fits = [u for u in ("m", "cm", "mm", "um") if lo <= extents_mm.max() * _unit_scale(u, "mesh_unit") / scale <= hi]
+    hint = (f"; if the file is in {fits[0]}, pass --mesh-unit {fits[0]} "
+            f"({' x '.join(f'{v:.3g}' for v in extents_mm * _unit_scale(fits[0], 'mesh_unit') / scale)} mm)"
+            if fits else "")
+    warn(f"read in {mesh_unit} (--mesh-unit) the mesh is {' x '.join(f'{v:.3g}' for v in extents_mm)} mm, "
+         f"outside the {lo:g}-{hi:g} mm of a tea leaf (Table 1: 19.6-45.2 mm long){hint}", field=name)
 
 
 def _check_stl(path: Path) -> None:
@@ -110,11 +132,68 @@ def check_closed_mesh(mesh: trimesh.Trimesh, what: str = "mesh") -> trimesh.Trim
         )
     if not m.is_winding_consistent:
         trimesh.repair.fix_winding(m)
-    if m.volume < 0:
-        m.invert()
+    m = _orient_bodies(m)
     if not m.volume > 0:
         raise DemcalError("the mesh encloses no volume; export the scan as a closed solid", field=what)
     return m
+
+
+def _orient_bodies(m: trimesh.Trimesh) -> trimesh.Trimesh:
+    """``m`` (watertight, each body consistently wound) with every body facing outwards.
+
+    Each outermost body (one inside no other) whose signed volume is negative is inverted, and
+    with it the bodies nested inside it, which keep their sense relative to it (a cavity stays a
+    cavity). Inverting the whole mesh by the sign of its total volume is not enough for a scan of
+    several shells exported with mixed normals: an inverted shell counts as negative volume, the
+    alignment then turns the leaf on edge, and the column fill skips that shell (or, for shells of
+    equal volume, the total is ~0 and the alignment divides by it).
+    """
+    n_labels, labels = _body_labels(m)
+    tri = m.triangles
+    signed = np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])) / 6.0
+    volume = np.bincount(labels, weights=signed, minlength=n_labels)
+    if n_labels == 1:
+        if volume[0] < 0:
+            m.invert()
+        return m
+    lo = np.full((n_labels, 3), np.inf)
+    hi = np.full((n_labels, 3), -np.inf)
+    np.minimum.at(lo, labels, tri.min(axis=1))
+    np.maximum.at(hi, labels, tri.max(axis=1))
+    # container[i]: the outermost body holding body i (i itself when i is outermost)
+    container = np.arange(n_labels)
+    holders: list[list[int]] = [[] for _ in range(n_labels)]
+    point = {k: tri[np.argmax(labels == k), 0] for k in range(n_labels)}
+    for j in range(n_labels):
+        inner = [i for i in range(n_labels) if i != j and np.all(lo[i] >= lo[j]) and np.all(hi[i] <= hi[j])]
+        if not inner:
+            continue
+        body = trimesh.Trimesh(m.vertices, m.faces[labels == j], process=False)
+        inside = body.contains(np.array([point[i] for i in inner]))
+        for i, yes in zip(inner, inside):
+            if yes:
+                holders[i].append(j)
+    for i in range(n_labels):
+        outer = [j for j in holders[i] if not holders[j]]
+        if outer:
+            container[i] = outer[0]
+    flip = (volume[container] < 0) & np.array([not holders[c] for c in container])
+    if np.any(flip):
+        faces = m.faces.copy()
+        faces[flip[labels]] = faces[flip[labels]][:, ::-1]
+        m = trimesh.Trimesh(m.vertices, faces, process=False)
+    return m
+
+
+def _body_labels(m: trimesh.Trimesh) -> tuple[int, np.ndarray]:
+    """Number of connected bodies (by shared edges) and each face's body label."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components as graph_components
+
+    pairs = m.face_adjacency
+    n = len(m.faces)
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    return graph_components(graph, directed=False)
 
 
 def lattice_columns(lower: np.ndarray, upper: np.ndarray, radius: float, origin: np.ndarray,
@@ -226,6 +305,13 @@ def fill_mesh_centres(
     r = float(sphere_radius)
     origin = lower + r if lattice_origin is None else np.asarray(lattice_origin, dtype=np.float64)
     xy, kind = lattice_columns(lower, upper, r, origin, lattice)
+    # volume per lattice sphere: 4 sqrt(2) r^3 (close packed), 8 r^3 (cubic)
+    n_estimate = m.volume / ((4.0 * np.sqrt(2.0) if lattice == "hexagonal" else 8.0) * r**3)
+    if not n_estimate <= MAX_FILL_SPHERES:
+        size = np.round(m.extents * 1e3, 3).tolist()
+        raise DemcalError(f"spheres of radius {r * 1e3:g} mm would fill the {size} mm mesh with about "
+                          f"{n_estimate:.3g} spheres (at most {MAX_FILL_SPHERES:.0e}): use a larger radius "
+                          "(the paper: 0.25 mm) or check the mesh unit", field="sphere_radius")
     cols, zin, zout = column_intervals(m, xy)
     hz = layer_spacing(r, lattice)
     period = 2 if lattice == "hexagonal" else 1
@@ -290,9 +376,14 @@ def fill_mesh(
     if isinstance(mesh, (str, Path)):
         name = name or Path(mesh).stem
         mesh = load_mesh(mesh, mesh_unit)
+        read_in = mesh_unit
     elif not isinstance(mesh, trimesh.Trimesh):
         raise DemcalError("mesh must be a trimesh.Trimesh or a path to an STL/OBJ/PLY file", field="mesh")
+    else:
+        read_in = None  # a trimesh is in metres already
     m = check_closed_mesh(mesh)
+    if read_in is not None:
+        _check_leaf_size(m, read_in, name)
     if align:
         m = align_to_principal_axes(m)
     centres = fill_mesh_centres(m, sphere_radius, lattice=lattice, lattice_origin=lattice_origin)
