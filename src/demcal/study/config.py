@@ -8,14 +8,15 @@ from __future__ import annotations
 
 import hashlib
 import importlib
+import inspect
 import json
 import math
 import re
 import tomllib
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, Strict, ValidationError, field_validator, model_validator
 
 from demcal.dem.materials import CONTACT_PROPERTIES, PAPER_CODES, pair_parameter_names  # noqa: F401 -- re-exported
 from demcal.errors import DemcalError, read_text
@@ -26,8 +27,14 @@ DEFAULT_RUNNER = "demcal.study.runners:repose_runner"
 
 
 class _Strict(BaseModel):
-    # finite: `density_kg_m3 = inf` passes gt=0 otherwise (and ran a whole study before the exports failed)
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+    # finite: `density_kg_m3 = inf` passes gt=0 otherwise (and ran a whole study before the exports failed);
+    # strict: TOML has types, so `seed = true` is not seed 1 and `angle_deg = "32.6"` (text) is not a number
+    # (a float field still takes an integer: `high = 1`)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, strict=True)
+
+
+# A (low, high) pair: TOML (and the stored JSON config) gives an array, which strict mode would refuse as a tuple.
+_Pair = Annotated[tuple[float, float], Strict(False)]
 
 
 # Material names reach the engine, pictures and exports (LIGGGHTS scripts, TOML keys): the exports' rule.
@@ -71,6 +78,18 @@ class TargetConfig(_Strict):
         for value in self.replicates_deg:
             if not 0 < value < 90:
                 raise ValueError(f"replicates_deg holds {value}; every angle must lie in (0, 90) degrees")
+        # the verification's Welch t-test needs two physical replicates (one ran the whole study, then failed)
+        if len(self.replicates_deg) == 1:
+            raise ValueError(f"replicates_deg holds one angle ({self.replicates_deg[0]}); the t-test against the "
+                             "physical replicates needs at least 2: give them all, or angle_deg alone")
+        # angle_deg is the study's target, the replicates are what the t-test compares with: they must agree
+        if self.angle_deg is not None and self.replicates_deg:
+            low, high = min(self.replicates_deg), max(self.replicates_deg)
+            if not low <= self.angle_deg <= high:
+                mean = sum(self.replicates_deg) / len(self.replicates_deg)
+                raise ValueError(f"angle_deg = {self.angle_deg} lies outside its replicates_deg ({low}..{high}, mean "
+                                 f"{mean:.4g}): the study aims at angle_deg but the t-test compares with the "
+                                 "replicates; give their mean as angle_deg, or drop one of the two")
         return self
 
     @property
@@ -133,12 +152,16 @@ class SteepestAscentConfig(_Strict):
         for name, values in self.path.items():
             if len(values) != self.steps:
                 raise ValueError(f"path for {name} has {len(values)} values; give one per step ({self.steps})")
+        # the override picks among the steps run (a step beyond them was found only after the whole ascent ran)
+        if self.chosen_step is not None and self.chosen_step > self.steps:
+            raise ValueError(f"chosen_step = {self.chosen_step} is beyond the path's {self.steps} steps; choose one "
+                             f"of 1..{self.steps} or raise steps")
         return self
 
 
 class BoxBehnkenConfig(_Strict):
     center_points: int = Field(default=5, ge=1)
-    levels: dict[str, tuple[float, float]] = Field(default_factory=dict)  # override: factor -> (low, high)
+    levels: dict[str, _Pair] = Field(default_factory=dict)  # override: factor -> (low, high)
 
     @field_validator("levels")
     @classmethod
@@ -335,6 +358,16 @@ _FIXES = {
     "literal_error": "use one of the allowed values",
     "finite_number": "give a finite number (not inf or nan)",
     "string_pattern_mismatch": f"use {_MATERIAL_RULE}",
+    # strict types (TOML's own): say how to write the value
+    "int_type": "write a whole number without quotes (e.g. 12)",
+    "float_type": "write a number without quotes (e.g. 0.5)",
+    "bool_type": "write true or false (without quotes)",
+    "string_type": "write it as text in quotes",
+    "list_type": "write an array in brackets (e.g. [1.0, 2.0])",
+    "tuple_type": "write an array of two numbers (e.g. [0.1, 0.2])",
+    "dict_type": "write a table (a [NAME] section or NAME = { key = value })",
+    "model_type": "write a table (a [NAME] section or NAME = { key = value })",
+    "model_attributes_type": "write a table (a [NAME] section or NAME = { key = value })",
 }
 # Why a bound is where it is (said with the error).
 _WHY = {
@@ -446,6 +479,9 @@ def _check_semantics(cfg: StudyConfig) -> None:
     if sc.min_significant > len(cfg.factors):
         raise DemcalError(f"{sc.min_significant} is more than the {len(cfg.factors)} factors; lower it",
                           field="screening.min_significant")
+    if sc.selection == "top_k" and "top_k" in sc.model_fields_set and sc.top_k > len(cfg.factors):
+        raise DemcalError(f"top_k = {sc.top_k} is more than the {len(cfg.factors)} factors; lower it",
+                          field="screening.top_k")
     if sc.max_significant is not None and sc.max_significant < sc.min_significant:
         raise DemcalError(f"max_significant = {sc.max_significant} is below min_significant = {sc.min_significant}; "
                           "raise it or lower min_significant", field="screening.max_significant")
@@ -478,7 +514,7 @@ def _check_semantics(cfg: StudyConfig) -> None:
                 field=f"{field}.name",
             )
     _check_rig(cfg)
-    _check_runner(cfg.runner)
+    _check_runner(cfg.runner, cfg.runner_options)
     if cfg.runner == DEFAULT_RUNNER and cfg.rig is None:
         raise DemcalError("missing; the study needs a rig: rig = 'repose-quick' (a preset), 'inclined-plane' (a rig), "
                           "'my-rig.toml' or an inline [rig] table", field="rig")
@@ -514,7 +550,7 @@ def _check_rig(cfg: StudyConfig) -> None:
                               "or drop kind", field="rig.base")
 
 
-def _check_runner(spec: str) -> None:
+def _check_runner(spec: str, options: dict[str, Any] | None = None) -> None:
     if spec.count(":") != 1:
         raise DemcalError(f"'{spec}' is not 'module:function'; e.g. runner = 'mypackage.rigs:run_test'", field="runner")
     module_name, function_name = spec.split(":")
@@ -522,8 +558,36 @@ def _check_runner(spec: str) -> None:
         module = importlib.import_module(module_name)
     except ImportError as exc:
         raise DemcalError(f"cannot import module '{module_name}' ({exc}); install it or fix the name", field="runner") from None
-    if not callable(getattr(module, function_name, None)):
+    function = getattr(module, function_name, None)
+    if not callable(function):
         raise DemcalError(f"module '{module_name}' has no function '{function_name}'; fix the name", field="runner")
+    # every run calls runner(params, seed, out_dir, **options): a misspelt option fails each run, so it is
+    # said here, before any (the default runner also gets the study's rig from the study itself)
+    names = dict(options or {})
+    if spec == DEFAULT_RUNNER:
+        names["rig"] = None
+    try:
+        signature = inspect.signature(function)
+    except (TypeError, ValueError):  # a builtin or C function without a signature: the runs will tell
+        return
+    try:
+        signature.bind_partial({}, 0, Path("."))
+    except TypeError as exc:
+        raise DemcalError(f"{function_name}() cannot be called as runner(params, seed, out_dir, **runner_options) "
+                          f"({exc}); give it that signature", field="runner") from None
+    try:
+        signature.bind({}, 0, Path("."), **names)
+    except TypeError as exc:
+        takes = [p.name for p in list(signature.parameters.values())[3:]
+                 if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
+        accepts_any = any(p.kind is p.VAR_KEYWORD for p in signature.parameters.values())
+        unknown = [k for k in names if k not in takes] if not accepts_any else []
+        if unknown:
+            raise DemcalError(f"{function_name}() takes no option '{unknown[0]}' (its options: "
+                              f"{', '.join(takes) or 'none'}); remove it or fix its spelling",
+                              field=f"runner_options.{unknown[0]}") from None
+        raise DemcalError(f"runner_options do not fit {function_name}() ({exc}); give the options it takes",
+                          field="runner_options") from None
 
 
 # --- loading -------------------------------------------------------------------------------

@@ -147,9 +147,19 @@ def _execute(task: RunTask) -> tuple[bool, dict[str, Any] | None, str | None, bo
         if not isinstance(result, dict) or "angle_deg" not in result:
             raise DemcalError(f"runner {task.runner} returned {type(result).__name__} without 'angle_deg'; "
                               "return a dict with at least angle_deg", field="runner")
-        angle = float(result["angle_deg"])
+        value = result["angle_deg"]
+        try:
+            if isinstance(value, (bool, np.bool_, str, bytes)) or np.ndim(value) != 0:
+                raise TypeError
+            angle = float(value)
+        except (TypeError, ValueError):
+            raise DemcalError(f"runner {task.runner} returned angle_deg = {value!r} ({type(value).__name__}); "
+                              "return it as a number of degrees", field="runner") from None
         if not np.isfinite(angle):
             raise ValueError(f"runner returned a non-finite angle_deg ({angle})")
+        if not -180.0 <= angle <= 180.0:  # 1e300 or -400 is no angle: said here, not by the ANOVA as a bad column
+            raise DemcalError(f"runner {task.runner} returned angle_deg = {angle:g}, not an angle in degrees "
+                              "(-180..180); check the runner's unit and what it measures", field="runner")
         result = jsonable(result)
         ok, error, user_error = True, None, False
     except DemcalError as exc:

@@ -1,0 +1,135 @@
+"""Inputs found by probing the study config and runner contract (24 Dec): each was a traceback-free
+but wrong outcome -- accepted as another value, or an error only after runs -- and is now one error
+line naming the field before any run, or a failed run that names the runner. Valid but unusual
+inputs next to them still pass."""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+import pytest
+
+from demcal.errors import DemcalError
+from demcal.study.config import parse_study_config
+from demcal.study.runners import RunTask, _execute
+from study_helpers import study_dict, write_toml
+
+REPLICATES = [32.1, 32.9, 32.5, 33.0, 32.6]  # mean 32.62
+
+
+def two_arguments(params, seed):  # a runner without the out_dir argument the study passes
+    return {"angle_deg": 30.0}
+
+
+def returns(value):
+    def runner(params, seed, out_dir):
+        return {"angle_deg": value}
+    return runner
+
+
+# runners returning each kind of bad angle, importable as "test_config_probes:NAME"
+angle_minus_400 = returns(-400.0)
+angle_1e300 = returns(1e300)
+angle_text = returns("thirty")
+angle_list = returns([30.0])
+angle_true = returns(True)
+angle_numpy = returns(np.float64(31.5))
+angle_numpy_0d = returns(np.array(31.5))
+angle_int = returns(31)
+
+
+def run_cli(monkeypatch, capsys, *args: str) -> tuple[int, str]:
+    from demcal import cli
+
+    monkeypatch.setattr(sys, "argv", ["demcal", *args])
+    with pytest.raises(SystemExit) as info:
+        cli.main()
+    return info.value.code, capsys.readouterr().err
+
+
+BAD = {
+    # strict TOML types: these were read as seed 1 / 32.62 / a study without the strategy table
+    "seed true": (study_dict(study={"name": "planted", "seed": True}), "study.seed", "whole number"),
+    "angle as text": (study_dict(target={"angle_deg": "32.62"}), "target.angle_deg", "without quotes"),
+    "runs 12.5": (study_dict(screening={"runs": 12.5}), "screening.runs", "whole number"),
+    "strategy as a string": (study_dict(strategy="surrogate"), "strategy", "write a table"),
+    # one replicate: the whole chain ran, then the verification's t-test failed
+    "one replicate": (study_dict(target={"replicates_deg": [32.0]}), "target", "at least 2"),
+    # angle_deg far from its replicates: the study aimed at 45 while the t-test compared with 32.62
+    "angle outside its replicates": (study_dict(target={"angle_deg": 45.0, "replicates_deg": REPLICATES}),
+                                     "target", "outside its replicates_deg"),
+    # chosen_step beyond the path: refused only after the screening and the ascent had run
+    "chosen step beyond the path": (study_dict(steepest_ascent={"chosen_step": 99}), "steepest_ascent",
+                                    "beyond the path's 5 steps"),
+    # a misspelt runner option: every run failed with a TypeError
+    "misspelt runner option": (study_dict(runner_options={"noise": 0.1}), "runner_options.noise",
+                               "takes no option 'noise'"),
+    "runner without out_dir": (study_dict(runner="test_config_probes:two_arguments", runner_options={}),
+                               "runner", "cannot be called as runner(params, seed, out_dir"),
+    # top_k beyond the factors: silently all six
+    "top_k beyond the factors": (study_dict(screening={"selection": "top_k", "top_k": 7}), "screening.top_k",
+                                 "more than the 6 factors"),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD))
+def test_probed_config_is_one_error_line_before_any_run(case, tmp_path, monkeypatch, capsys):
+    data, field, text = BAD[case]
+    path = write_toml(data, tmp_path / "bad.toml")
+    study_dir = tmp_path / "study"
+    code, err = run_cli(monkeypatch, capsys, "calibrate", str(path), "--dir", str(study_dir), "--quiet")
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert code == 2 and len(lines) == 1, err
+    assert lines[0].startswith(f"error: {field}") and text in lines[0], lines[0]
+    assert "rerun with --debug" not in lines[0]  # a named check, not the top-level fallback
+    assert not study_dir.exists()  # nothing was started
+
+
+@pytest.mark.parametrize("changes", [
+    {"target": {"angle_deg": 32}},  # an integer where a float is asked
+    {"factors": [{"name": "tea_tea_static_friction", "low": 0, "high": 1},
+                 {"name": "tea_pvc_static_friction", "low": 0.5, "high": 1}]},
+    {"target": {"angle_deg": 32.1, "replicates_deg": REPLICATES}},  # at an end of the replicates' range
+    {"target": {"replicates_deg": [32.0, 33.0]}},
+    {"box_behnken": {"levels": {"tea_tea_static_friction": [0.85, 0.95]}}},  # an array, as TOML gives it
+    {"steepest_ascent": {"chosen_step": 5}},
+    {"screening": {"selection": "top_k", "top_k": 6}},
+    {"runner_options": {"noise_sd": 0.2, "intercept": 30}},
+])
+def test_valid_unusual_configs_still_pass(changes):
+    cfg = parse_study_config(study_dict(**changes))
+    # the stored config (JSON) reads back as the same config (the report and rebuild read it)
+    assert parse_study_config(cfg.to_toml_dict()).to_toml_dict() == cfg.to_toml_dict()
+
+
+def test_levels_read_back_as_pairs():
+    cfg = parse_study_config(study_dict(box_behnken={"levels": {"tea_tea_static_friction": [0.85, 0.95]}}))
+    assert cfg.box_behnken.levels == {"tea_tea_static_friction": (0.85, 0.95)}
+    with pytest.raises(DemcalError, match="box_behnken.levels"):
+        parse_study_config(study_dict(box_behnken={"levels": {"tea_tea_static_friction": ["0.85", 0.95]}}))
+
+
+def _task(runner: str, tmp_path) -> RunTask:
+    return RunTask(run_id="x", stage="screening", point=1, replicate=0, params={"a": 1.0}, seed=1,
+                   out_dir=str(tmp_path), runner=f"test_config_probes:{runner}")
+
+
+@pytest.mark.parametrize("runner, words", [
+    ("angle_minus_400", "angle_deg = -400, not an angle in degrees"),
+    ("angle_1e300", "angle_deg = 1e+300, not an angle in degrees"),
+    ("angle_text", "angle_deg = 'thirty' (str)"),
+    ("angle_list", "angle_deg = [30.0] (list)"),
+    ("angle_true", "angle_deg = True (bool)"),
+])
+def test_a_runner_angle_that_is_no_angle_fails_the_run_naming_the_runner(runner, words, tmp_path):
+    ok, result, error, user_error = _execute(_task(runner, tmp_path))
+    assert not ok and result is None and user_error
+    assert error.startswith("runner: ") and words in error, error
+
+
+@pytest.mark.parametrize("runner, angle", [("angle_numpy", 31.5), ("angle_numpy_0d", 31.5), ("angle_int", 31.0)])
+def test_numeric_angles_of_any_numeric_type_are_kept(runner, angle, tmp_path):
+    ok, result, error, _ = _execute(_task(runner, tmp_path))
+    assert ok, error
+    assert result["angle_deg"] == angle
