@@ -142,3 +142,30 @@ def test_cli_screening_json(tmp_path):
     assert out["residual"]["df"] == 5
     x2 = next(row for row in out["rows"] if row["factor"] == "X2")
     assert x2["effect"] == pytest.approx(2.0, abs=0.1)
+
+
+# --- found by probing (24 Dec): a shifted row was read silently, a ';' file named no cause, the
+# sd-0 warning of `doe verify` was Python's two-line warning with a source line
+
+def test_a_row_with_more_cells_than_the_header_is_refused(tmp_path):
+    p = tmp_path / "shifted.csv"
+    p.write_text("X2,X3,X5,angle\n-1,-1,0,32.3\n1,-1,0,32,9\n")  # a decimal comma: 32,9 is two cells
+    with pytest.raises(DemcalError, match="data row 2 has 5 cells but the header names 4 columns"):
+        read_table(p)
+    ok = tmp_path / "trailing.csv"
+    ok.write_text("X2,X3,X5,angle\n-1,-1,0,32.3,\n1,-1,0,32.9, \n")  # empty trailing cells (a spreadsheet's)
+    assert list(read_table(ok).column("angle")) == [32.3, 32.9]
+
+
+def test_a_semicolon_separated_file_is_named_as_such(tmp_path):
+    p = tmp_path / "semicolons.csv"
+    p.write_text("X2;X3;X5;angle\n-1;-1;0;32,3\n")
+    with pytest.raises(DemcalError, match="is separated by semicolons, not commas"):
+        read_table(p)
+
+
+def test_cli_verify_identical_values_is_one_warning_line():
+    r = run_cli("doe", "verify", "--values", "32,32,32", "--target", "32")
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert r.returncode == 0
+    assert len(lines) == 1 and lines[0].startswith("warning: --values: all 3 verification values are identical"), r.stderr

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import sys
+import warnings
 from enum import Enum
 from pathlib import Path
 from typing import Optional
@@ -19,7 +20,7 @@ from rich.console import Console
 from rich import box
 from rich.table import Table as RichTable
 
-from demcal.errors import DemcalError, prepare_output_file, strict_json
+from demcal.errors import DemcalError, prepare_output_file, strict_json, warn
 
 app = typer.Typer(name="doe", help="Designed experiments: designs, ANOVA, optimum, verification.",
                   no_args_is_help=True)
@@ -443,7 +444,7 @@ def verify(
 ) -> None:
     """Verification runs vs the physical value: mean, Eq. 5 relative error, t-test (Welch with replicates)."""
     from demcal.doe.table import read_table
-    from demcal.doe.verify import verify_against_target
+    from demcal.doe.verify import VerificationWarning, verify_against_target
 
     if (file is None) == (values is None):
         raise DemcalError("give either a CSV FILE or --values", field="values")
@@ -453,7 +454,11 @@ def verify(
         _finite(target, "--target")
     v = read_table(file).column(response) if file is not None else _floats(values, "--values")
     phys = read_table(physical).column(physical_column or response) if physical is not None else None
-    res = verify_against_target(v, target, physical_replicates=phys, alpha=alpha)
+    with warnings.catch_warnings():  # a legal-but-empty test (sd 0): one `warning:` line, not Python's two
+        warnings.simplefilter("ignore", VerificationWarning)
+        res = verify_against_target(v, target, physical_replicates=phys, alpha=alpha)
+    if res.warning:
+        warn(res.warning, field="--values" if values is not None else f"column {response}")
     if as_json:
         _echo_json(res.to_dict())
     else:

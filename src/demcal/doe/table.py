@@ -73,6 +73,11 @@ def read_table(path) -> Table:
                           field="file")
     reader = list(csv.reader(data_lines))
     header = tuple(h.strip() for h in reader[0])
+    if len(header) == 1:
+        for sep, name in ((";", "semicolons"), ("\t", "tabs")):
+            if sep in header[0]:
+                raise DemcalError(f"{p} is separated by {name}, not commas (header {header[0]!r}); save it as "
+                                  "comma-separated CSV, with '.' as the decimal point", field="file")
     repeated = sorted({h for h in header if header.count(h) > 1})
     if repeated:
         raise DemcalError(f"{p} names the column(s) {', '.join(map(repr, repeated))} more than once; "
@@ -80,6 +85,12 @@ def read_table(path) -> Table:
     rows = tuple(tuple(r) for r in reader[1:])
     if not rows:
         raise DemcalError(f"{p} has a header but no data rows", field="file")
+    for i, row in enumerate(rows):
+        # a cell beyond the header's columns: the row is shifted (an extra comma, a decimal comma) and
+        # every value after it would be read from the wrong column
+        if len(row) > len(header) and any(cell.strip() for cell in row[len(header):]):
+            raise DemcalError(f"data row {i + 1} has {len(row)} cells but the header names {len(header)} columns "
+                              f"in {p}; remove the extra cells (a decimal comma? use '.')", field="file")
     return Table(path=str(p), header=header, rows=rows, bounds=bounds)
 
 
