@@ -133,3 +133,11 @@ def test_numeric_angles_of_any_numeric_type_are_kept(runner, angle, tmp_path):
     ok, result, error, _ = _execute(_task(runner, tmp_path))
     assert ok, error
     assert result["angle_deg"] == angle
+
+
+@pytest.mark.parametrize("command", ["status", "report"])
+def test_study_status_of_a_file_says_it_is_a_file(command, tmp_path, monkeypatch, capsys):
+    path = write_toml(study_dict(), tmp_path / "study.toml")  # the config given where the folder belongs
+    code, err = run_cli(monkeypatch, capsys, "study", command, str(path))
+    assert code == 2
+    assert err.strip() == f"error: DIR: {path} is a file, not a study folder; give the --dir of a `demcal calibrate` run"

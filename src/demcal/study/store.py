@@ -279,6 +279,9 @@ def _record(row: sqlite3.Row) -> RunRecord:
 def open_read_only(study_dir: str | Path) -> sqlite3.Connection:
     """A checked read-only connection to the store of ``study_dir`` (never writes; DemcalError if unusable)."""
     study_dir = Path(study_dir)
+    if study_dir.exists() and not study_dir.is_dir():  # `demcal study status study.toml`
+        raise DemcalError(f"{study_dir} is a file, not a study folder; give the --dir of a `demcal calibrate` run",
+                          field="DIR")
     path = study_dir / STORE_NAME
     kind = _check_file(path, study_dir)
     if kind == "sqlite":
