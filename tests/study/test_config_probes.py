@@ -141,3 +141,20 @@ def test_study_status_of_a_file_says_it_is_a_file(command, tmp_path, monkeypatch
     code, err = run_cli(monkeypatch, capsys, "study", command, str(path))
     assert code == 2
     assert err.strip() == f"error: DIR: {path} is a file, not a study folder; give the --dir of a `demcal calibrate` run"
+
+
+def test_far_more_workers_than_cores_is_a_warning_before_they_start(tmp_path, monkeypatch, capsys):
+    import demcal.study.executors as executors
+
+    monkeypatch.setattr(executors, "default_workers", lambda: 2)
+    path = write_toml(study_dict(), tmp_path / "study.toml")
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    # --dir a file: the study stops at its first check, after the warning (nothing is spawned)
+    code, err = run_cli(monkeypatch, capsys, "calibrate", str(path), "--workers", "1000", "--dir", str(afile))
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert code == 2 and len(lines) == 2, err
+    assert lines[0].startswith("warning: --workers: 1000 local worker processes on 2 core(s)"), lines[0]
+    assert lines[1].startswith("error: --dir")
+    code, err = run_cli(monkeypatch, capsys, "calibrate", str(path), "--workers", "8", "--dir", str(afile))
+    assert [line for line in err.splitlines() if line.strip()][0].startswith("error: --dir")  # 4 x cores: quiet

@@ -40,6 +40,7 @@ def calibrate(
     from demcal.study.study import simulation_context
 
     simulation_context(cfg)  # the rig is validated too before anything is printed or started
+    _check_workers(workers, cfg.execution.workers, dask)
     study_dir = study_dir if study_dir is not None else Path.cwd() / f"study-{cfg.study.name}"
     from demcal.study.preflight import prepare_study
 
@@ -64,6 +65,20 @@ def calibrate(
     log(f"calibrated ({result.strategy}): {values}")
     log(f"verification: {verification_line(result.verification)}; {'VERIFIED' if result.verified else 'NOT verified'}")
     log(f"report {report_path}; wall time {elapsed:.1f} s")
+
+
+def _check_workers(option: int | None, configured: int | None, dask: str | None) -> None:
+    """Far more local workers than cores is legal (a runner that waits on other machines) but each one
+    is a spawned process, and a DEM run is one core each: say so before they start."""
+    from demcal.errors import warn
+    from demcal.study.executors import default_workers
+
+    workers = option or configured
+    cores = default_workers()
+    if dask is None and workers is not None and workers > 4 * cores:
+        warn(f"{workers} local worker processes on {cores} core(s): each DEM run uses one core, so they share them "
+             "(and each process holds its own memory); fine for a runner that waits on other machines, else "
+             f"use --workers {cores}", field="--workers" if option else "execution.workers")
 
 
 def verification_line(summary: dict) -> str:

@@ -514,7 +514,7 @@ def _check_semantics(cfg: StudyConfig) -> None:
                 field=f"{field}.name",
             )
     _check_rig(cfg)
-    _check_runner(cfg.runner, cfg.runner_options)
+    runner = _check_runner(cfg.runner)
     if cfg.runner == DEFAULT_RUNNER and cfg.rig is None:
         raise DemcalError("missing; the study needs a rig: rig = 'repose-quick' (a preset), 'inclined-plane' (a rig), "
                           "'my-rig.toml' or an inline [rig] table", field="rig")
@@ -526,6 +526,7 @@ def _check_semantics(cfg: StudyConfig) -> None:
             rig.check_response(cfg.response, field="response")
         if "response" in cfg.runner_options:
             rig.check_response(str(cfg.runner_options["response"]), field="runner_options.response")
+    _check_runner_options(runner, cfg.runner, cfg.runner_options)
 
 
 def _check_rig(cfg: StudyConfig) -> None:
@@ -550,7 +551,8 @@ def _check_rig(cfg: StudyConfig) -> None:
                               "or drop kind", field="rig.base")
 
 
-def _check_runner(spec: str, options: dict[str, Any] | None = None) -> None:
+def _check_runner(spec: str) -> Any:
+    """The runner function `spec` ('module:function') names; a DemcalError naming `runner` if there is none."""
     if spec.count(":") != 1:
         raise DemcalError(f"'{spec}' is not 'module:function'; e.g. runner = 'mypackage.rigs:run_test'", field="runner")
     module_name, function_name = spec.split(":")
@@ -561,9 +563,14 @@ def _check_runner(spec: str, options: dict[str, Any] | None = None) -> None:
     function = getattr(module, function_name, None)
     if not callable(function):
         raise DemcalError(f"module '{module_name}' has no function '{function_name}'; fix the name", field="runner")
+    return function
+
+
+def _check_runner_options(function: Any, spec: str, options: dict[str, Any]) -> None:
     # every run calls runner(params, seed, out_dir, **options): a misspelt option fails each run, so it is
     # said here, before any (the default runner also gets the study's rig from the study itself)
-    names = dict(options or {})
+    function_name = spec.split(":")[1]
+    names = dict(options)
     if spec == DEFAULT_RUNNER:
         names["rig"] = None
     try:
