@@ -158,3 +158,33 @@ def test_far_more_workers_than_cores_is_a_warning_before_they_start(tmp_path, mo
     assert lines[1].startswith("error: --dir")
     code, err = run_cli(monkeypatch, capsys, "calibrate", str(path), "--workers", "8", "--dir", str(afile))
     assert [line for line in err.splitlines() if line.strip()][0].startswith("error: --dir")  # 4 x cores: quiet
+
+
+def _status_stdout(study_dir, monkeypatch, capsys) -> str:
+    from demcal import cli
+
+    monkeypatch.setattr(sys, "argv", ["demcal", "study", "status", str(study_dir)])
+    with pytest.raises(SystemExit) as info:
+        cli.main()
+    assert info.value.code == 0
+    return " ".join(capsys.readouterr().out.split())
+
+
+def test_status_of_a_finished_study_says_what_its_left_over_queued_runs_are(tmp_path, planted_study, monkeypatch,
+                                                                            capsys):
+    import shutil
+
+    from demcal.study.store import StudyStore
+
+    study_dir = tmp_path / "study"
+    shutil.copytree(planted_study[2], study_dir)
+    assert "not part of the finished study" not in _status_stdout(study_dir, monkeypatch, capsys)
+    # an interrupted run planned these under an earlier config; the study then finished with another
+    with StudyStore(study_dir) as store:
+        for point in (1, 2):
+            store.mark_queued(f"earlier-config-{point}", stage="steepest_ascent", point=point, replicate=0,
+                              param_hash="x", params={"tea_tea_static_friction": 0.7}, seed=point,
+                              out_dir=f"runs/steepest_ascent/p{point:03d}")
+        store.mark_running("earlier-config-1")
+    out = _status_stdout(study_dir, monkeypatch, capsys)
+    assert "2 run(s) still marked queued or running are not part of the finished study" in out, out

@@ -121,6 +121,11 @@ def status(study_dir: Path = typer.Argument(..., help="Study directory.")) -> No
     for r in failed[:5]:
         console.print(f"[red]failed[/red] {r.stage} point {r.point} replicate {r.replicate} (seed {r.seed}): "
                       f"{(r.error or '').splitlines()[0] if r.error else ''}", highlight=False)
+    left = [r for r in runs if r.status in ("queued", "running")]
+    if state == "finished" and left:  # a killed run's plan, then the config changed: no process will run them
+        console.print(f"{len(left)} run(s) still marked queued or running are not part of the finished study: an "
+                      "interrupted earlier run planned them, and the config it resumed with no longer asks for them "
+                      "(they are kept, and run again only if a config asks for them)", highlight=False)
     finished = [r.finished_at for r in runs if r.finished_at]
     if finished:
         last = _dt.datetime.fromtimestamp(max(finished)).strftime("%Y-%m-%d %H:%M:%S")
