@@ -514,7 +514,7 @@ def _check_semantics(cfg: StudyConfig) -> None:
                 field=f"{field}.name",
             )
     _check_rig(cfg)
-    runner = _check_runner(cfg.runner)
+    _check_runner(cfg.runner)
     if cfg.runner == DEFAULT_RUNNER and cfg.rig is None:
         raise DemcalError("missing; the study needs a rig: rig = 'repose-quick' (a preset), 'inclined-plane' (a rig), "
                           "'my-rig.toml' or an inline [rig] table", field="rig")
@@ -526,7 +526,6 @@ def _check_semantics(cfg: StudyConfig) -> None:
             rig.check_response(cfg.response, field="response")
         if "response" in cfg.runner_options:
             rig.check_response(str(cfg.runner_options["response"]), field="runner_options.response")
-    _check_runner_options(runner, cfg.runner, cfg.runner_options)
 
 
 def _check_rig(cfg: StudyConfig) -> None:
@@ -566,13 +565,12 @@ def _check_runner(spec: str) -> Any:
     return function
 
 
-def _check_runner_options(function: Any, spec: str, options: dict[str, Any]) -> None:
-    # every run calls runner(params, seed, out_dir, **options): a misspelt option fails each run, so it is
-    # said here, before any (the default runner also gets the study's rig from the study itself)
+def check_runner_options(spec: str, options: dict[str, Any]) -> None:
+    """Every run calls runner(params, seed, out_dir, **options): a misspelt option would fail each run,
+    so it is said before any (study.context.simulation_context calls this with the options passed)."""
+    function = _check_runner(spec)
     function_name = spec.split(":")[1]
     names = dict(options)
-    if spec == DEFAULT_RUNNER:
-        names["rig"] = None
     try:
         signature = inspect.signature(function)
     except (TypeError, ValueError):  # a builtin or C function without a signature: the runs will tell

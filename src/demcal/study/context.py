@@ -12,7 +12,7 @@ from typing import Any
 from demcal.errors import DemcalError
 from demcal.rigs.config_io import deep_merge
 from demcal.rigs.contract import Rig
-from demcal.study.config import DEFAULT_RUNNER, StudyConfig
+from demcal.study.config import DEFAULT_RUNNER, StudyConfig, check_runner_options
 
 
 def simulation_context(cfg: StudyConfig) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -25,6 +25,7 @@ def simulation_context(cfg: StudyConfig) -> tuple[dict[str, Any], dict[str, Any]
             options["rig_name"] = rig.name
         if cfg.response is not None:
             options["response"] = cfg.response
+    check_runner_options(cfg.runner, options)  # before any run: a misspelt option would fail every one
     context = {"runner": cfg.runner, "runner_options": options}
     return options, context
 
