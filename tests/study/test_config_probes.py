@@ -188,3 +188,12 @@ def test_status_of_a_finished_study_says_what_its_left_over_queued_runs_are(tmp_
         store.mark_running("earlier-config-1")
     out = _status_stdout(study_dir, monkeypatch, capsys)
     assert "2 run(s) still marked queued or running are not part of the finished study" in out, out
+
+
+@pytest.mark.parametrize("key, value, words", [("batch", True, "whole number"), ("max_runs", "60", "whole number"),
+                                               ("probability", "0.9", "without quotes")])
+def test_surrogate_options_keep_toml_types(key, value, words):
+    with pytest.raises(DemcalError, match=f"^strategy.{key}: .*{words}"):
+        parse_study_config(study_dict(strategy={"name": "surrogate", key: value}))
+    cfg = parse_study_config(study_dict(strategy={"name": "surrogate", "length_scale_bounds": [0.5, 50]}))
+    assert cfg.strategy_options.length_scale_bounds == (0.5, 50.0)  # a TOML array, read as the pair

@@ -43,10 +43,10 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, Strict, model_validator
 from scipy import stats
 
 from demcal.errors import DemcalError
@@ -67,7 +67,8 @@ MIN_REPLICATE_DF = 2  # replicate pairs asked for until the seed noise has this 
 class Options(BaseModel):
     """`[strategy] name = "surrogate"` and its keys."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # strict: TOML's types, as the study config's tables (`batch = true` is not batch 1)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
     name: Literal["surrogate"] = "surrogate"
     inputs: Literal["significant", "all"] = "significant"  # significant: PB screening first
     initial_design: Literal["sobol", "latin_hypercube"] = "sobol"  # inputs = "all"
@@ -85,7 +86,7 @@ class Options(BaseModel):
     seed_sd_df: int = Field(default=9, ge=1, le=10000)
     kernel_nu: Literal[0.5, 1.5, 2.5] = 2.5
     trend: bool = False  # add a linear-trend kernel term beside the Matern one
-    length_scale_bounds: tuple[float, float] = (0.3, 100.0)  # coded units (the box is 2 wide)
+    length_scale_bounds: Annotated[tuple[float, float], Strict(False)] = (0.3, 100.0)  # coded units (the box is 2 wide); a TOML array
     restarts: int = Field(default=4, ge=0, le=50)
     candidates: int = Field(default=2048, ge=64, le=65536)
 
