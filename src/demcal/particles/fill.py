@@ -187,13 +187,8 @@ def _orient_bodies(m: trimesh.Trimesh) -> trimesh.Trimesh:
 
 def _body_labels(m: trimesh.Trimesh) -> tuple[int, np.ndarray]:
     """Number of connected bodies (by shared edges) and each face's body label."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components as graph_components
-
-    pairs = m.face_adjacency
-    n = len(m.faces)
-    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
-    return graph_components(graph, directed=False)
+    labels = trimesh.graph.connected_component_labels(m.face_adjacency, node_count=len(m.faces))
+    return int(labels.max()) + 1 if len(labels) else 0, labels
 
 
 def lattice_columns(lower: np.ndarray, upper: np.ndarray, radius: float, origin: np.ndarray,
