@@ -197,3 +197,26 @@ def test_surrogate_options_keep_toml_types(key, value, words):
         parse_study_config(study_dict(strategy={"name": "surrogate", key: value}))
     cfg = parse_study_config(study_dict(strategy={"name": "surrogate", "length_scale_bounds": [0.5, 50]}))
     assert cfg.strategy_options.length_scale_bounds == (0.5, 50.0)  # a TOML array, read as the pair
+
+
+def test_a_folder_holding_another_study_is_refused_before_it_is_touched(tmp_path, planted_study, monkeypatch,
+                                                                       capsys):
+    """`--dir` of another study: it would have run there and overwritten that study's result and report."""
+    import shutil
+
+    study_dir = tmp_path / "study"
+    shutil.copytree(planted_study[2], study_dir)
+    result = (study_dir / "result.json").read_bytes()
+    store = (study_dir / "study.sqlite").read_bytes()
+    other = write_toml(study_dict(study={"name": "another", "seed": 3}, target={"angle_deg": 30.0}),
+                       tmp_path / "another.toml")
+    code, err = run_cli(monkeypatch, capsys, "calibrate", str(other), "--dir", str(study_dir), "--quiet")
+    assert code == 2
+    assert err.strip() == (f"error: --dir: {study_dir} holds the study 'planted', not 'another': running this config "
+                           "there would overwrite its result, report and exports; give another --dir (the default "
+                           "is study-another), or set study.name = 'planted' to resume that study")
+    assert (study_dir / "result.json").read_bytes() == result and (study_dir / "study.sqlite").read_bytes() == store
+    # the same study with a changed config resumes there as before (its finished runs are reused)
+    same = write_toml(study_dict(verification={"runs": 6}), tmp_path / "same.toml")
+    code, _ = run_cli(monkeypatch, capsys, "calibrate", str(same), "--dir", str(study_dir), "--quiet", "--workers", "1")
+    assert code == 0

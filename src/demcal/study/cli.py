@@ -44,7 +44,7 @@ def calibrate(
     study_dir = study_dir if study_dir is not None else Path.cwd() / f"study-{cfg.study.name}"
     from demcal.study.preflight import prepare_study
 
-    held = prepare_study(study_dir, dask=dask)  # --dask, --dir writable, the lock, the store: before any output
+    held = prepare_study(study_dir, dask=dask, study_name=cfg.study.name)  # --dask, --dir writable, the lock, the store: before any output
     console = Console(stderr=True)
     start = time.perf_counter()
     log = (lambda message: print(message, flush=True)) if quiet else (lambda message: console.print(message, highlight=False))

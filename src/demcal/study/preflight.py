@@ -43,14 +43,31 @@ def check_dask_address(address: Any) -> Any:
     return text
 
 
-def prepare_study(study_dir: str | Path, *, dask: Any = None, field: str = "--dir") -> study_lock.StudyLock:
-    """Check everything a study run needs before its first line of output; return the held lock."""
+def prepare_study(study_dir: str | Path, *, dask: Any = None, field: str = "--dir",
+                  study_name: str | None = None) -> study_lock.StudyLock:
+    """Check everything a study run needs before its first line of output; return the held lock.
+
+    With ``study_name``, a folder that already holds another study (its stored ``study.name``
+    differs) is refused: resuming it with this config would overwrite that study's result, report
+    and exports. A changed config of the same study (more runs, another margin) resumes as before."""
     check_dask_address(dask)
     directory = prepare_output_dir(study_dir, field=field)
     held = study_lock.acquire(directory, field=field)
     try:
-        check_store(directory)
+        if check_store(directory) and study_name is not None:
+            _check_same_study(directory, study_name, field)
     except BaseException:
         held.release()
         raise
     return held
+
+
+def _check_same_study(directory: Path, study_name: str, field: str) -> None:
+    from demcal.study.store import StudyStore
+
+    with StudyStore(directory, read_only=True) as store:
+        stored = (store.meta("config") or {}).get("study", {}).get("name")
+    if stored is not None and stored != study_name:
+        raise DemcalError(f"{directory} holds the study '{stored}', not '{study_name}': running this config there "
+                          f"would overwrite its result, report and exports; give another --dir (the default is "
+                          f"study-{study_name}), or set study.name = '{stored}' to resume that study", field=field)
