@@ -208,3 +208,19 @@ def test_a_pile_below_the_plate_says_how_many_particles_fell_below(pile):
         measure_repose_angle(positions - [0.0, 0.0, 0.05], radii)
     m = measure_repose_angle(positions - [0.0, 0.0, 0.05], radii, plate_z=-0.05)
     assert m.angle_deg == pytest.approx(measure_repose_angle(positions, radii).angle_deg, abs=1e-9)
+
+
+def test_a_pile_saved_in_millimetres_is_measured_with_a_unit_warning(pile):
+    # the angle does not depend on the unit, but the reported height and centre would be 1000x off, silently
+    from demcal.errors import DemcalWarning
+
+    positions, radii = pile
+    metres = measure_repose_angle(positions, radii)
+    with pytest.warns(DemcalWarning, match=r"radii: the median particle radius is .* m: .* divide them by 1000"):
+        millimetres = measure_repose_angle(positions * 1e3, radii * 1e3)
+    assert millimetres.angle_deg == pytest.approx(metres.angle_deg, abs=1e-6)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DemcalWarning)  # a pile in metres: no warning
+        measure_repose_angle(positions, radii)

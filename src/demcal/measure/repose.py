@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from demcal.errors import DemcalError
+from demcal.errors import DemcalError, warn
 from demcal.measure.fitting import check_band_rule, flank_rejection, robust_line_fit, slope_band, trim_toe
 
 # Azimuthal sectors of the all-round angle: the one default of the measurement, the rig's [measure]
@@ -384,6 +384,11 @@ def fit_direction(
                         n_used, span, distance, envelope, used, fitted_angle_deg=fitted, rejected=reason)
 
 
+# A particle radius no bulk material of this field has (grains, leaves, tubers: < 0.1 m); above it
+# the pile was most likely saved in millimetres.
+MAX_PLAUSIBLE_RADIUS_M = 0.1
+
+
 def measure_repose_angle(
     positions,
     radii,
@@ -425,6 +430,9 @@ def measure_repose_angle(
     if fit_method not in ("theil-sen", "huber"):
         raise DemcalError(f"unknown fit method {fit_method!r}; use 'theil-sen' or 'huber'", field="fit_method")
     diameter = 2.0 * float(np.median(radii))
+    if diameter > 2.0 * MAX_PLAUSIBLE_RADIUS_M:  # the angle is scale-free, but heights and centres would be 1000x off
+        warn(f"the median particle radius is {diameter / 2:.4g} m: positions and radii are read in metres; "
+             "if the file is in millimetres, divide them by 1000", field="radii")
     bin_width = 0.5 * diameter if bin_width is None else float(bin_width)
     strip_half_width = 2.5 * diameter if strip_half_width is None else float(strip_half_width)
     contact_gap = diameter if contact_gap is None else float(contact_gap)
