@@ -17,6 +17,10 @@ the measured miscalibration of that sd (1.13 at sd 2).
   the chance that a set outside the margin is called verified stays <= alpha over both tries.
 - **retry, alpha each** (not a valid 95 % claim: up to 2 alpha): the ceiling of the idea.
 
+- **split**: no retry, the budget after screening (48 runs at the benchmark's 60) shared between
+  j search runs and L = 48 - j verification runs, the posterior sd at the set 1/sqrt(e j) with e
+  fixed so that j = 24 gives `--posterior-sd`: where the two rates could meet for this z.
+
 The TOST passes when |mean - T| + t(1 - a, n - 1) sd / sqrt(n) < M (the (1 - 2a) CI inside the
 margin). Prints JSON: accuracy (final set within the tolerance), verified, false verification
 (verified, yet outside the margin), the futility rate, and the false-pass rate of a set on the
@@ -29,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -107,6 +112,14 @@ def main() -> None:
                                  "first_look": n1, "futility_margins": f, "alpha_first": round(alpha_first, 4),
                                  "alpha_second": round(alpha_second, 4), "kappa": kappa, **row,
                                  "false_pass_at_edge": worst["verified"]})
+    split = []
+    efficiency = 1.0 / (24 * a.posterior_sd**2)  # information per search run at the set, seed-sd units
+    for runs_left in range(12, 33, 2):
+        s_split = a.posterior_sd * math.sqrt(24 / (48 - runs_left)) * np.exp(rng.normal(0.0, a.spread, a.draws))
+        row = one_try(rng.normal(0.0, a.z * s_split), runs_left, a.alpha, rng)
+        split.append({"search_runs": 48 - runs_left, "verification_runs": runs_left,
+                      "posterior_sd": round(1.0 / math.sqrt(efficiency * (48 - runs_left)), 3),
+                      "accuracy": row["accuracy"], "verified": row["verified"]})
     valid = [r for r in rows if r["design"] == "retry"]
     best = max(valid, key=lambda r: (r["verified"], r["accuracy"]))
     print(json.dumps({"benchmark": "verification_retry", "draws": a.draws, "runs_left": a.runs_left,
@@ -114,7 +127,7 @@ def main() -> None:
                       "margin_sd": MARGIN, "tolerance_sd": TOLERANCE, "one_try": rows[0], "best_valid_retry": best,
                       "best_invalid_retry": max((r for r in rows if "invalid" in r["design"]),
                                                 key=lambda r: (r["verified"], r["accuracy"])),
-                      "rows": rows}, indent=1))
+                      "split": split, "rows": rows}, indent=1))
 
 
 if __name__ == "__main__":
