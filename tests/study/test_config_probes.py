@@ -70,6 +70,9 @@ BAD = {
     # top_k beyond the factors: silently all six
     "top_k beyond the factors": (study_dict(screening={"selection": "top_k", "top_k": 7}), "screening.top_k",
                                  "more than the 6 factors"),
+    # a name with a '/' made the default folder study-a/b, two levels deep (or failed to make it)
+    "study name with a slash": (study_dict(study={"name": "tea/quick"}), "study.name", "cannot name a folder"),
+    "study name '..'": (study_dict(study={"name": ".."}), "study.name", "cannot name a folder"),
 }
 
 
@@ -96,6 +99,7 @@ def test_probed_config_is_one_error_line_before_any_run(case, tmp_path, monkeypa
     {"steepest_ascent": {"chosen_step": 5}},
     {"screening": {"selection": "top_k", "top_k": 6}},
     {"runner_options": {"noise_sd": 0.2, "intercept": 30}},
+    {"study": {"name": "tea quick 2026-12 (v2)"}},
 ])
 def test_valid_unusual_configs_still_pass(changes):
     cfg = parse_study_config(study_dict(**changes))

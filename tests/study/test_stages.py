@@ -53,6 +53,13 @@ def test_paper_table6_selection():
     chosen, d = select_significant(table6, selection="alpha", alpha=0.002, top_k=3, max_significant=None,
                                    fallback_top_k=3, override=None, min_significant=2)
     assert chosen == ["X2", "X3"]
+    # no factor below alpha: the fallback obeys min_significant (a Box-Behnken needs 3) and max_significant
+    chosen, d = select_significant(table6, selection="alpha", alpha=0.001, top_k=3, max_significant=None,
+                                   fallback_top_k=2, override=None, min_significant=3)
+    assert chosen == ["X2", "X3", "X5"] and "raised to screening.min_significant = 3" in d.reason
+    chosen, d = select_significant(table6, selection="alpha", alpha=0.001, top_k=3, max_significant=2,
+                                   fallback_top_k=4, override=None, min_significant=2)
+    assert chosen == ["X2", "X3"] and "lowered to screening.max_significant = 2" in d.reason
     chosen, d = select_significant(table6, selection="alpha", alpha=0.05, top_k=3, max_significant=None,
                                    fallback_top_k=3, override=["X6", "X2"])
     assert chosen == ["X2", "X6"] and d.overridden

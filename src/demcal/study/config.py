@@ -42,12 +42,21 @@ _MATERIAL_RULE = "a letter, then letters, digits, '_' or '-' (the name reaches t
 
 
 class StudySection(_Strict):
-    name: str = "study"
+    # the name makes the default folder (study-NAME) and the report's title: one path component
+    name: str = Field(default="study", max_length=100)
     description: str = ""
     seed: int = Field(default=0, ge=0)
     replicates_per_point: int = Field(default=1, ge=1, le=100)
     particle_material: str = Field(default="tea", pattern=MATERIAL_NAME_PATTERN, max_length=64)
     wall_material: str = Field(default="pvc", pattern=MATERIAL_NAME_PATTERN, max_length=64)
+
+    @field_validator("name")
+    @classmethod
+    def _one_path_component(cls, value: str) -> str:
+        if any(c in value for c in "/\\\x00") or value.strip(" .") == "":
+            raise ValueError(f"{value!r} cannot name a folder (study-NAME); use letters, digits, '_', '-' or spaces, "
+                             "no '/' or '\\'")
+        return value
 
 
 class MaterialEntry(_Strict):

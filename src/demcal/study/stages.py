@@ -76,10 +76,16 @@ def select_significant(effects: list[FactorEffect], *, selection: str, alpha: fl
         return chosen, Decision("significant factors", chosen, reason)
     chosen = [e.name for e in ranked if e.p < alpha]
     if not chosen:
-        chosen = [e.name for e in ranked[:fallback_top_k]]
+        # the fallback obeys the same bounds as a selection by p: min_significant <= k <= max_significant
+        k = max(fallback_top_k, min_significant)
+        k = min(k, max_significant) if max_significant is not None else k
+        chosen = [e.name for e in ranked[:k]]
         best_p = min((e.p for e in effects), default=math.nan)
+        bounds = "" if k == fallback_top_k else (f", raised to screening.min_significant = {min_significant}"
+                                                  if k > fallback_top_k else
+                                                  f", lowered to screening.max_significant = {max_significant}")
         reason = (f"no factor had p < {alpha} (smallest p = {best_p:.3g}); fell back to the "
-                  f"{len(chosen)} largest contributions (screening.fallback_top_k = {fallback_top_k})")
+                  f"{len(chosen)} largest contributions (screening.fallback_top_k = {fallback_top_k}{bounds})")
         return chosen, Decision("significant factors", chosen, reason)
     reason = f"p < {alpha}: " + ", ".join(f"{e.name} (p = {e.p:.3g})" for e in ranked if e.p < alpha)
     if len(chosen) < min_significant:
