@@ -99,3 +99,23 @@ def test_cli_fill_and_fill_mesh_align_alike_and_give_the_documented_count(capsys
     assert from_cli["n_spheres"] == api.n_spheres == 3333 and from_cli["n_bonds"] == api.n_bonds
     code, out, _ = demcal(capsys, "particles", "fill", stl, "--no-align")
     assert json.loads(out)["n_spheres"] == fill_mesh(stl, 0.25e-3, align=False).n_spheres == 3346
+
+
+def test_fill_reports_the_scans_own_mass_and_warns_for_a_sheet_thinner_than_the_spheres(tmp_path, capsys):
+    import trimesh
+
+    for t in (0.1, 0.3, 10.0):  # mm: a sheet a fifth of a sphere diameter, one as thick as a layer, a block
+        trimesh.creation.box((20.0, 10.0, t)).export(tmp_path / f"slab{t}.stl")
+    code, out, err = demcal(capsys, "particles", "fill", tmp_path / "slab0.1.stl")
+    d = json.loads(out)
+    assert code == 0 and abs(d["mesh_volume_mm3"] - 20.0) < 1e-6 and abs(d["mesh_mass_mg"] - 20.0 * 0.8514) < 1e-6
+    # one hexagonal layer holds 2 pi r / (3 sqrt 3) of sphere volume per unit area: 1.209 r / t times the sheet
+    assert abs(d["mass_ratio_spheres_to_mesh"] / (1.2092 * 0.25 / 0.1) - 1) < 0.05
+    assert err.startswith("warning: slab0.1") and "--density" in err and err.count("\n") == 1
+    proposed = float(err.split("--density ")[1].split(",")[0])
+    assert abs(proposed - 851.4 / d["mass_ratio_spheres_to_mesh"]) < 0.5
+    code, out, err = demcal(capsys, "particles", "fill", tmp_path / "slab0.3.stl")
+    assert abs(json.loads(out)["mass_ratio_spheres_to_mesh"] / (1.2092 * 0.25 / 0.3) - 1) < 0.05 and "weigh" not in err
+    code, out, err = demcal(capsys, "particles", "fill", tmp_path / "slab10.0.stl")
+    # a thick block: close packing, pi / (3 sqrt 2) = 0.7405 of the volume, less the rim the lattice misses
+    assert 0.65 < json.loads(out)["mass_ratio_spheres_to_mesh"] <= 0.7405 + 0.02 and "weigh" not in err

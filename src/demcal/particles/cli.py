@@ -92,7 +92,38 @@ def fill(
                   density=density, contact_radius_factor=contact_factor)
     _write(t, out, csv, png)
     _check_bodies(t)
-    typer.echo(json.dumps(_summary(t), indent=2))
+    summary = _summary(t)
+    summary.update(_mesh_mass(mesh, mesh_unit, t))
+    typer.echo(json.dumps(summary, indent=2))
+
+
+# a sphere model this much heavier or lighter than its scan is worth a word (a thick part fills at
+# the close packing's 0.74 less an unfilled rim, so lighter is expected down to ~0.6)
+MASS_RATIO_WARN = (0.5, 1.5)
+
+
+def _mesh_mass(mesh: Path, mesh_unit: str, template) -> dict:
+    """The scanned leaf's own mass (mesh volume x density) beside the spheres', and a warning when
+    their ratio leaves MASS_RATIO_WARN: spheres centred inside the surface stand out of it by
+    up to r, so a part a few diameters thin or less (a leaf blade, a bud) is filled heavier than it is
+    (one hexagonal layer holds 2 pi r / (3 sqrt 3) = 1.21 r of sphere volume per unit area, so a
+    sheet t < 2r thick comes out 1.21 r / t times its mass; a thick part, the close packing's 0.74).
+    The paper's EDEM fill keeps the density and so the heavier model."""
+    from demcal.particles.fill import check_closed_mesh, load_mesh
+
+    volume = float(check_closed_mesh(load_mesh(mesh, mesh_unit)).volume)  # m^3
+    mesh_mass = template.density * volume
+    ratio = template.mass / mesh_mass
+    if not MASS_RATIO_WARN[0] <= ratio <= MASS_RATIO_WARN[1]:
+        why = (f"spheres centred inside the scan stand up to {1e3 * template.radii.max():g} mm out of its surface, "
+               "which weighs on a part a few diameters thin or less" if ratio > 1 else
+               "the lattice leaves its voids (close packing fills 74 %) and a rim under the surface unfilled")
+        warn(f"the spheres weigh {ratio:.2f} x the scanned leaf ({template.mass * 1e6:.3g} mg against "
+             f"{mesh_mass * 1e6:.3g} mg = mesh volume x density): {why}. To keep the leaf's mass give "
+             f"--density {template.density / ratio:.4g}, or a smaller --radius-mm; the paper's fill keeps the density",
+             field=template.name)
+    return {"mesh_volume_mm3": round(volume * 1e9, 6), "mesh_mass_mg": mesh_mass * 1e6,
+            "mass_ratio_spheres_to_mesh": round(ratio, 4)}
 
 
 @app.command("builtin")
