@@ -224,3 +224,32 @@ def test_a_folder_holding_another_study_is_refused_before_it_is_touched(tmp_path
     same = write_toml(study_dict(verification={"runs": 6}), tmp_path / "same.toml")
     code, _ = run_cli(monkeypatch, capsys, "calibrate", str(same), "--dir", str(study_dir), "--quiet", "--workers", "1")
     assert code == 0
+
+
+def test_status_counts_only_the_finished_studys_own_runs(tmp_path, planted_study, monkeypatch, capsys):
+    import re
+    import shutil
+    import time
+
+    from demcal.study.store import StudyStore
+
+    study_dir = tmp_path / "study"
+    shutil.copytree(planted_study[2], study_dir)
+    screening_runs = sum(run.stage == "screening" for run in StudyStore(study_dir, read_only=True).runs())
+
+    def screening_finished(out: str) -> int:
+        return int(re.search(r"screening\W+(\d+)", out).group(1))
+
+    out = _status_stdout(study_dir, monkeypatch, capsys)
+    assert screening_finished(out) == screening_runs and "not part of this result" not in out
+    # the same study resumed after a change of its ranges: the earlier config's screening runs stay in the store
+    with StudyStore(study_dir) as store:
+        for point in (1, 2, 3):
+            run_id = f"earlier-ranges-{point}"
+            store.mark_queued(run_id, stage="screening", point=point, replicate=0, param_hash="x",
+                              params={"tea_tea_static_friction": 0.7}, seed=point, out_dir=f"runs/screening/q{point}")
+            store.record_finished(run_id, result={"angle_deg": 30.0}, started_at=time.time(), finished_at=time.time(),
+                                  wall_time_s=1.0, engine_version="test", host="test")
+    out = _status_stdout(study_dir, monkeypatch, capsys)
+    assert screening_finished(out) == screening_runs, out  # was screening_runs + 3
+    assert "3 finished or failed run(s) in the store are not part of this result" in out, out

@@ -60,7 +60,7 @@ def _env():
 
 def build_report(study_dir: str | Path) -> Path:
     """Write report.html (+ figures/, exports) for the study in `study_dir`; return its path."""
-    from demcal.study.store import STORE_NAME, StudyStore
+    from demcal.study.store import STORE_NAME, StudyStore, count_runs
 
     study_dir = Path(study_dir)
     if not (study_dir / STORE_NAME).is_file():
@@ -69,8 +69,8 @@ def build_report(study_dir: str | Path) -> Path:
     with StudyStore(study_dir, read_only=True) as store:
         stages = {s["name"]: s for s in store.stages()}
         meta = dict(store.iter_meta())
-        counts = store.counts()
-        runs = store.runs()
+        runs, _ = store.result_runs()  # not an earlier config's runs left in the store
+        counts = count_runs(runs)
     config = meta.get("config", {})
     _restore_factor_order(stages, meta, [f["name"] for f in config.get("factors", [])])
     fig_dir = study_dir / "figures"

@@ -96,16 +96,16 @@ def verification_line(summary: dict) -> str:
 def status(study_dir: Path = typer.Argument(..., help="Study directory.")) -> None:
     """Where a study stands: runs per stage and status, stage decisions, in-flight runs."""
     from demcal.study.lock import describe_lock
-    from demcal.study.store import StudyStore
+    from demcal.study.store import StudyStore, count_runs
 
     console = Console()
     with StudyStore(study_dir, read_only=True) as store:  # never writes; damage is one line
-        counts = store.counts()
         stages = {s["name"]: s for s in store.stages()}
-        runs = store.runs()
+        runs, others = store.result_runs()  # a finished study counts its own; an earlier config's are named apart
         config = store.meta("config", {})
         state = store.meta("status", "unknown")
         order = store.meta("stages") or []
+    counts = count_runs(runs)
     table = Table(title=f"study {config.get('study', {}).get('name', study_dir.name)} ({state})")
     for column in ("stage", "finished", "failed", "running", "queued", "wall time (s)", "decision"):
         table.add_column(column, justify="left" if column in ("stage", "decision") else "right")
@@ -121,15 +121,20 @@ def status(study_dir: Path = typer.Argument(..., help="Study directory.")) -> No
     for r in failed[:5]:
         console.print(f"[red]failed[/red] {r.stage} point {r.point} replicate {r.replicate} (seed {r.seed}): "
                       f"{(r.error or '').splitlines()[0] if r.error else ''}", highlight=False)
-    left = [r for r in runs if r.status in ("queued", "running")]
+    earlier = [r for r in others if r.status in ("finished", "failed")]
+    if earlier:
+        console.print(f"{len(earlier)} finished or failed run(s) in the store are not part of this result: an earlier "
+                      "config of this study asked for them (they are kept, and used again if a config asks for the "
+                      "same runs)", highlight=False)
+    left = [r for r in (others if others else runs) if r.status in ("queued", "running")]
     if state == "finished" and left:  # a killed run's plan, then the config changed: no process will run them
         console.print(f"{len(left)} run(s) still marked queued or running are not part of the finished study: an "
                       "interrupted earlier run planned them, and the config it resumed with no longer asks for them "
                       "(they are kept, and run again only if a config asks for them)", highlight=False)
-    finished = [r.finished_at for r in runs if r.finished_at]
+    finished = [r.finished_at for r in runs + others if r.finished_at]
     if finished:
         last = _dt.datetime.fromtimestamp(max(finished)).strftime("%Y-%m-%d %H:%M:%S")
-        console.print(f"{len(runs)} runs in the store; last finished {last}", highlight=False)
+        console.print(f"{len(runs) + len(others)} runs in the store; last finished {last}", highlight=False)
     console.print(describe_lock(study_dir), highlight=False)
 
 

@@ -82,6 +82,7 @@ class StudyCore:
         self.log = log or (lambda message: None)
         self.target = cfg.target_deg
         self._stage_runs: dict[str, set[tuple[int, int]]] = {}
+        self.used_run_ids: set[str] = set()  # every run this study asked for (status counts these)
 
     # --- runs ------------------------------------------------------------------------------
 
@@ -146,6 +147,7 @@ class StudyCore:
             self.executor.run_batch(tasks, on_start, on_done)
         self.progress.end_stage(stage)
         results = [self._point_result(stage, spec, seeds) for spec in points]
+        self.used_run_ids.update(run.run_id for result in results for run in result.runs)
         if check_failures:
             self._check_failures(stage, results)
         return results

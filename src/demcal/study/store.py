@@ -31,7 +31,7 @@ import sqlite3
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Iterable, Iterator
 
 from demcal.errors import DemcalError, one_line
 from demcal.study import lock as study_lock
@@ -215,6 +215,16 @@ class StudyStore:
                WHERE run_id = ? AND status != 'finished'""",
             (error, started_at, finished_at, host, executions, run_id),
         )
+
+    def result_runs(self) -> tuple[list[RunRecord], list[RunRecord]]:
+        """(the runs of the study's result, the store's other runs): a finished study records its
+        run ids (meta run_ids); a study resumed with a changed config leaves the earlier config's
+        runs in the store beside them. Before it finishes (or for an older store) every run is its own."""
+        stored = self.runs()
+        used = set(self.meta("run_ids") or []) if self.meta("status") == "finished" else set()
+        if not used:
+            return stored, []
+        return [r for r in stored if r.run_id in used], [r for r in stored if r.run_id not in used]
 
     def counts(self) -> dict[str, dict[str, int]]:
         """stage -> status -> number of runs."""
@@ -491,3 +501,12 @@ def _store_lost(path: Path, study_dir: Path, kind: str, folders: int) -> StoreDa
     state = "missing" if kind == "absent" else "empty"
     return StoreDamaged(f"the study store {path} is {state}, but {study_dir / 'runs'} holds {folders} run folder(s): "
                         f"the store was lost, this is not a new study; {way_out(study_dir, path)}")
+
+
+def count_runs(runs: Iterable[RunRecord]) -> dict[str, dict[str, int]]:
+    """stage -> status -> number of the given runs (StudyStore.counts for a subset)."""
+    out: dict[str, dict[str, int]] = {}
+    for r in runs:
+        out.setdefault(r.stage, {}).setdefault(r.status, 0)
+        out[r.stage][r.status] += 1
+    return out

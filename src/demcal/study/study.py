@@ -91,7 +91,8 @@ class Study(StudyCore):
         store.set_meta("calibrated_factors", list(calibration.calibrated))
         store.set_meta("uncertainty", calibration.uncertainty)
         store.set_meta("verified", verification.verified)
-        store.set_meta("status", "finished")
+        store.set_meta("run_ids", sorted(self.used_run_ids))  # the runs of this result (a resumed, changed config
+        store.set_meta("status", "finished")                 # leaves the earlier config's in the store too)
         store.set_meta("finished_at", time.time())
         (self.dir / "result.json").write_text(json.dumps(result.to_dict(), indent=2, sort_keys=True, default=str) + "\n")
         return result
