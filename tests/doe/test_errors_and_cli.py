@@ -169,3 +169,37 @@ def test_cli_verify_identical_values_is_one_warning_line():
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert r.returncode == 0
     assert len(lines) == 1 and lines[0].startswith("warning: --values: all 3 verification values are identical"), r.stderr
+
+
+def test_cli_verify_with_a_margin_adds_the_equivalence_test_computed_by_hand():
+    # the paper's five verification runs (section 3.4) against 32.62 +- 1 deg
+    angles = np.array([32.21, 32.74, 32.83, 32.56, 32.33])
+    assert np.allclose(read_table(EXAMPLES / "paper-verification.csv").column("angle"), angles)
+    r = run_cli("doe", "verify", str(EXAMPLES / "paper-verification.csv"), "--target", "32.62", "--margin", "1",
+                "--json")
+    assert r.returncode == 0, r.stderr
+    v = json.loads(r.stdout)
+    assert f"{v['p']:.3f}" == "0.506"  # the paper's t-test is unchanged beside it
+    se = angles.std(ddof=1) / np.sqrt(5)
+    t_lower, t_upper = (angles.mean() - 31.62) / se, (angles.mean() - 33.62) / se  # TOST (Schuirmann 1987)
+    from scipy import stats
+
+    e = v["equivalence"]
+    assert e["t_lower"] == pytest.approx(t_lower, rel=1e-9) and e["t_upper"] == pytest.approx(t_upper, rel=1e-9)
+    assert e["p"] == pytest.approx(max(stats.t.sf(t_lower, 4), stats.t.cdf(t_upper, 4)), rel=1e-9)
+    assert e["p"] == pytest.approx(7.424e-4, rel=1e-3) and e["decision"] == "equivalent"
+    assert e["ci95"][0] == pytest.approx(angles.mean() - stats.t.ppf(0.975, 4) * se)
+    # a margin smaller than the CI allows: undecided, not "not equivalent"
+    r = run_cli("doe", "verify", "--values", ",".join(map(str, angles)), "--target", "32.62", "--margin", "0.2")
+    assert r.returncode == 0 and "TOST vs 32.62 +- 0.2" in r.stdout and "undecided" in r.stdout, r.stdout
+
+
+@pytest.mark.parametrize("args, message", [
+    (("--margin", "0"), "--margin: must be a positive number of degrees"),
+    (("--margin", "nan"), "--margin: must be a positive number of degrees"),
+    (("--margin", "1", "--alpha", "0.5"), "--alpha: an equivalence test takes 0 < alpha < 0.5"),
+])
+def test_cli_verify_bad_margin_is_one_error_line(args, message):
+    r = run_cli("doe", "verify", "--values", "32.1,32.9,32.5", "--target", "32.62", *args)
+    assert r.returncode == 2 and r.stderr.strip().startswith("error: ") and message in r.stderr, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr

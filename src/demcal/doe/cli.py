@@ -440,11 +440,15 @@ def verify(
     physical: Optional[Path] = typer.Option(None, "--physical", help="CSV of physical replicates (Welch test)"),
     physical_column: Optional[str] = typer.Option(None, "--physical-column", help="its column (default: --response)"),
     alpha: float = typer.Option(0.05, "--alpha", help="significance level"),
+    margin: Optional[float] = typer.Option(None, "--margin", help=(
+        "equivalence margin (deg): also run the TOST, is the mean within target +- margin with confidence? "
+        "(the study's verification.test = 'equivalence')")),
     as_json: bool = typer.Option(False, "--json", help="print JSON"),
 ) -> None:
-    """Verification runs vs the physical value: mean, Eq. 5 relative error, t-test (Welch with replicates)."""
+    """Verification runs vs the physical value: mean, Eq. 5 relative error, t-test (Welch with replicates);
+    with --margin also the equivalence test (two one-sided t-tests) and the 95 % CI of the mean."""
     from demcal.doe.table import read_table
-    from demcal.doe.verify import VerificationWarning, verify_against_target
+    from demcal.doe.verify import VerificationWarning, equivalence_test, verify_against_target
 
     if (file is None) == (values is None):
         raise DemcalError("give either a CSV FILE or --values", field="values")
@@ -452,17 +456,25 @@ def verify(
         raise DemcalError(f"must lie between 0 and 1 (e.g. 0.05), got {alpha}", field="--alpha")
     if target is not None:
         _finite(target, "--target")
+    if margin is not None and not (math.isfinite(margin) and margin > 0):
+        raise DemcalError(f"must be a positive number of degrees (e.g. 1.0), got {margin}", field="--margin")
+    if margin is not None and not alpha < 0.5:
+        raise DemcalError(f"an equivalence test takes 0 < alpha < 0.5 (e.g. 0.05), got {alpha}", field="--alpha")
     v = read_table(file).column(response) if file is not None else _floats(values, "--values")
     phys = read_table(physical).column(physical_column or response) if physical is not None else None
     with warnings.catch_warnings():  # a legal-but-empty test (sd 0): one `warning:` line, not Python's two
         warnings.simplefilter("ignore", VerificationWarning)
         res = verify_against_target(v, target, physical_replicates=phys, alpha=alpha)
+        # TOST against the same target (the physical replicates' mean when --target is not given)
+        tost = equivalence_test(v, res.target, margin, alpha=alpha) if margin is not None else None
     if res.warning:
         warn(res.warning, field="--values" if values is not None else f"column {response}")
     if as_json:
-        _echo_json(res.to_dict())
+        _echo_json({**res.to_dict(), **({"equivalence": tost.to_dict()} if tost is not None else {})})
     else:
         console.print(res.summary(), highlight=False)
+        if tost is not None:
+            console.print(tost.summary().split("\nWarning:")[0], highlight=False)  # the sd-0 warning is printed once
 
 
 @app.command("relative-error")
