@@ -65,6 +65,13 @@ BAD = {
     # a misspelt runner option: every run failed with a TypeError
     "misspelt runner option": (study_dict(runner_options={"noise": 0.1}), "runner_options.noise",
                                "takes no option 'noise'"),
+    # an option of the wrong type: every run failed (or computed with text)
+    "runner option as text": (study_dict(runner_options={"noise_sd": "0.2"}), "runner_options.noise_sd",
+                              "without quotes (noise_sd = 0.2)"),
+    "runner option not a number": (study_dict(runner_options={"noise_sd": "small"}), "runner_options.noise_sd",
+                                   "takes noise_sd: float, got 'small'"),
+    "runner option a number for a table": (study_dict(runner_options={"linear": 1.5}), "runner_options.linear",
+                                           "takes linear: "),
     "runner without out_dir": (study_dict(runner="test_config_probes:two_arguments", runner_options={}),
                                "runner", "cannot be called as runner(params, seed, out_dir"),
     # top_k beyond the factors: silently all six
@@ -98,7 +105,8 @@ def test_probed_config_is_one_error_line_before_any_run(case, tmp_path, monkeypa
     {"box_behnken": {"levels": {"tea_tea_static_friction": [0.85, 0.95]}}},  # an array, as TOML gives it
     {"steepest_ascent": {"chosen_step": 5}},
     {"screening": {"selection": "top_k", "top_k": 6}},
-    {"runner_options": {"noise_sd": 0.2, "intercept": 30}},
+    {"runner_options": {"noise_sd": 0.2, "intercept": 30}},  # an integer for a float
+    {"runner_options": {"noise_sd": 0, "ranges": {"tea_tea_static_friction": [0.8, 1]}}},
     {"study": {"name": "tea quick 2026-12 (v2)"}},
 ])
 def test_valid_unusual_configs_still_pass(changes):

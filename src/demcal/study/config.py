@@ -602,6 +602,37 @@ def check_runner_options(spec: str, options: dict[str, Any]) -> None:
                               field=f"runner_options.{unknown[0]}") from None
         raise DemcalError(f"runner_options do not fit {function_name}() ({exc}); give the options it takes",
                           field="runner_options") from None
+    _check_option_types(function, function_name, names)
+
+
+def _check_option_types(function: Any, function_name: str, options: dict[str, Any]) -> None:
+    """A runner option whose value cannot be its annotated type (noise_sd = "two", or "2" in quotes
+    for a float) would fail every run or compute with text: said before any, naming the option."""
+    import typing
+
+    from pydantic import TypeAdapter, ValidationError
+
+    try:
+        hints = typing.get_type_hints(function)
+    except Exception:  # an annotation that does not resolve here: the runs will tell
+        return
+    for name, value in options.items():
+        if name not in hints or hints[name] is Any:
+            continue
+        try:
+            adapter = TypeAdapter(hints[name])
+        except Exception:  # an annotation pydantic cannot check
+            continue
+        expected = getattr(hints[name], "__name__", None) or str(hints[name]).replace("typing.", "")
+        try:
+            read = adapter.validate_python(value)
+        except ValidationError as exc:
+            problem = exc.errors()[0].get("msg", "wrong type")
+            raise DemcalError(f"{function_name}() takes {name}: {expected}, got {value!r} ({problem}); give a "
+                              f"value of that type", field=f"runner_options.{name}") from None
+        if isinstance(value, str) and isinstance(read, (bool, int, float)):  # TOML "2": the runner gets text
+            raise DemcalError(f"{function_name}() takes {name}: {expected}, got the text {value!r}; write it "
+                              f"without quotes ({name} = {value})", field=f"runner_options.{name}")
 
 
 # --- loading -------------------------------------------------------------------------------
