@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import copy
 import json
+import sys
 from pathlib import Path
+
+import pytest
 
 
 # The paper's Table 2 (the six contact parameters and their ranges).
@@ -94,3 +97,13 @@ def run_demcal(capsys, *args) -> tuple[int, str, str]:
         main([str(a) for a in args])
     out, err = capsys.readouterr()
     return info.value.code, out, err
+
+
+def run_cli(monkeypatch, capsys, *args: str) -> tuple[int, str]:
+    """`demcal ARGS` in this process: (exit code, stderr)."""
+    from demcal import cli
+
+    monkeypatch.setattr(sys, "argv", ["demcal", *args])
+    with pytest.raises(SystemExit) as info:
+        cli.main()
+    return info.value.code, capsys.readouterr().err

@@ -2,22 +2,11 @@
 
 from __future__ import annotations
 
-import sys
-
 import pytest
 
 from demcal.errors import DemcalError
 from demcal.study.config import parse_study_config
-from study_helpers import TABLE2, study_dict, write_toml
-
-
-def run_cli(monkeypatch, capsys, *args: str) -> tuple[int, str]:
-    from demcal import cli
-
-    monkeypatch.setattr(sys, "argv", ["demcal", *args])
-    with pytest.raises(SystemExit) as info:
-        cli.main()
-    return info.value.code, capsys.readouterr().err
+from study_helpers import TABLE2, run_cli, study_dict, write_toml
 
 
 def factors_with(which: str, **change) -> list[dict]:

@@ -13,7 +13,7 @@ import pytest
 from demcal.errors import DemcalError
 from demcal.study.config import parse_study_config
 from demcal.study.runners import RunTask, _execute
-from study_helpers import study_dict, write_toml
+from study_helpers import run_cli, study_dict, write_toml
 
 REPLICATES = [32.1, 32.9, 32.5, 33.0, 32.6]  # mean 32.62
 
@@ -37,15 +37,6 @@ angle_true = returns(True)
 angle_numpy = returns(np.float64(31.5))
 angle_numpy_0d = returns(np.array(31.5))
 angle_int = returns(31)
-
-
-def run_cli(monkeypatch, capsys, *args: str) -> tuple[int, str]:
-    from demcal import cli
-
-    monkeypatch.setattr(sys, "argv", ["demcal", *args])
-    with pytest.raises(SystemExit) as info:
-        cli.main()
-    return info.value.code, capsys.readouterr().err
 
 
 BAD = {

@@ -17,7 +17,7 @@ import pytest
 
 from demcal.study.runners import planted_response
 from demcal.study.store import StudyStore
-from study_helpers import PLANTED, TABLE2, study_dict, write_toml
+from study_helpers import PLANTED, TABLE2, run_cli, study_dict, write_toml
 
 # a noisy planted surface whose target lies inside the box (X2, X3, X5 matter, with an interaction)
 NOISY = {**copy.deepcopy(PLANTED), "intercept": 32.0, "noise_sd": 0.6,
@@ -157,15 +157,6 @@ def test_space_filling_over_all_factors(tmp_path):
 
 
 # --- bad options: one error line each, before any run --------------------------------------------
-
-
-def run_cli(monkeypatch, capsys, *args: str) -> tuple[int, str]:
-    from demcal import cli
-
-    monkeypatch.setattr(sys, "argv", ["demcal", *args])
-    with pytest.raises(SystemExit) as info:
-        cli.main()
-    return info.value.code, capsys.readouterr().err
 
 
 BAD_OPTIONS = {
