@@ -107,3 +107,15 @@ def run_cli(monkeypatch, capsys, *args: str) -> tuple[int, str]:
     with pytest.raises(SystemExit) as info:
         cli.main()
     return info.value.code, capsys.readouterr().err
+
+
+def calibrate_error_line(data: dict, tmp_path: Path, monkeypatch, capsys) -> str:
+    """`demcal calibrate` of the config `data`: exit 2 with one stderr line and no study folder
+    made (nothing started); returns that line."""
+    path = write_toml(data, tmp_path / "bad.toml")
+    study_dir = tmp_path / "study"
+    code, err = run_cli(monkeypatch, capsys, "calibrate", str(path), "--dir", str(study_dir), "--quiet")
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert code == 2 and len(lines) == 1, err
+    assert "Traceback" not in err and not study_dir.exists(), err
+    return lines[0]

@@ -6,7 +6,7 @@ import pytest
 
 from demcal.errors import DemcalError
 from demcal.study.config import parse_study_config
-from study_helpers import TABLE2, run_cli, study_dict, write_toml
+from study_helpers import TABLE2, calibrate_error_line, study_dict
 
 
 def factors_with(which: str, **change) -> list[dict]:
@@ -31,15 +31,8 @@ BAD = {
 @pytest.mark.parametrize("case", list(BAD))
 def test_bad_config_gives_one_error_line_and_exit_2(case, tmp_path, monkeypatch, capsys):
     data, field, text = BAD[case]
-    path = write_toml(data, tmp_path / "bad.toml")
-    study_dir = tmp_path / "study"
-    code, err = run_cli(monkeypatch, capsys, "calibrate", str(path), "--dir", str(study_dir), "--quiet")
-    assert code == 2
-    lines = [line for line in err.splitlines() if line.strip()]
-    assert len(lines) == 1, err
-    assert lines[0].startswith("error: ") and field in lines[0] and text in lines[0]
-    assert "Traceback" not in err
-    assert not study_dir.exists()  # nothing was started
+    line = calibrate_error_line(data, tmp_path, monkeypatch, capsys)
+    assert line.startswith("error: ") and field in line and text in line, line
 
 
 @pytest.mark.parametrize("change, field", [

@@ -13,7 +13,7 @@ import pytest
 from demcal.errors import DemcalError
 from demcal.study.config import parse_study_config
 from demcal.study.runners import RunTask, _execute
-from study_helpers import run_cli, study_dict, write_toml
+from study_helpers import calibrate_error_line, run_cli, study_dict, write_toml
 
 REPLICATES = [32.1, 32.9, 32.5, 33.0, 32.6]  # mean 32.62
 
@@ -77,14 +77,9 @@ BAD = {
 @pytest.mark.parametrize("case", list(BAD))
 def test_probed_config_is_one_error_line_before_any_run(case, tmp_path, monkeypatch, capsys):
     data, field, text = BAD[case]
-    path = write_toml(data, tmp_path / "bad.toml")
-    study_dir = tmp_path / "study"
-    code, err = run_cli(monkeypatch, capsys, "calibrate", str(path), "--dir", str(study_dir), "--quiet")
-    lines = [line for line in err.splitlines() if line.strip()]
-    assert code == 2 and len(lines) == 1, err
-    assert lines[0].startswith(f"error: {field}") and text in lines[0], lines[0]
-    assert "rerun with --debug" not in lines[0]  # a named check, not the top-level fallback
-    assert not study_dir.exists()  # nothing was started
+    line = calibrate_error_line(data, tmp_path, monkeypatch, capsys)
+    assert line.startswith(f"error: {field}") and text in line, line
+    assert "rerun with --debug" not in line  # a named check, not the top-level fallback
 
 
 @pytest.mark.parametrize("changes", [

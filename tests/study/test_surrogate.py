@@ -17,7 +17,7 @@ import pytest
 
 from demcal.study.runners import planted_response
 from demcal.study.store import StudyStore
-from study_helpers import PLANTED, TABLE2, run_cli, study_dict, write_toml
+from study_helpers import PLANTED, TABLE2, calibrate_error_line, study_dict, write_toml
 
 # a noisy planted surface whose target lies inside the box (X2, X3, X5 matter, with an interaction)
 NOISY = {**copy.deepcopy(PLANTED), "intercept": 32.0, "noise_sd": 0.6,
@@ -184,14 +184,8 @@ BAD_OPTIONS = {
 @pytest.mark.parametrize("case", list(BAD_OPTIONS))
 def test_bad_strategy_options_give_one_error_line_before_any_run(case, tmp_path, monkeypatch, capsys):
     change, field, text = BAD_OPTIONS[case]
-    data = study_dict(**change)
-    path = write_toml(data, tmp_path / "bad.toml")
-    study_dir = tmp_path / "study"
-    code, err = run_cli(monkeypatch, capsys, "calibrate", str(path), "--dir", str(study_dir), "--quiet")
-    lines = [line for line in err.splitlines() if line.strip()]
-    assert code == 2 and len(lines) == 1, err
-    assert lines[0].startswith(f"error: {field}") and text in lines[0], lines[0]
-    assert "Traceback" not in err and not study_dir.exists()
+    line = calibrate_error_line(study_dict(**change), tmp_path, monkeypatch, capsys)
+    assert line.startswith(f"error: {field}") and text in line, line
 
 
 # --- kill -9 mid-sequence, resume ------------------------------------------------------------------
