@@ -474,7 +474,8 @@ def verify(
     else:
         console.print(res.summary(), highlight=False)
         if tost is not None:
-            console.print(tost.summary().split("\nWarning:")[0], highlight=False)  # the sd-0 warning is printed once
+            # one line per statistic, unwrapped (the sd-0 warning is printed once, above)
+            console.print(tost.summary().split("\nWarning:")[0], highlight=False, soft_wrap=True)
 
 
 @app.command("relative-error")
