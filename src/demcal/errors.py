@@ -166,3 +166,22 @@ def strict_json(data, *, indent: int | None = 2) -> str:
         return value
 
     return json.dumps(clean(data), indent=indent, allow_nan=False)
+
+
+def unknown_name(what: str, key: str, valid: list[str] | tuple[str, ...]) -> str:
+    """'unknown WHAT KEY; did you mean ...?' with the names it could be: those of KEY's own section
+    (rig.*), or the sections and plain names when the section itself is unknown -- not the whole list."""
+    import difflib
+
+    names = list(dict.fromkeys(valid))
+    close = difflib.get_close_matches(key, names, n=3, cutoff=0.6)
+    section = key.split(".")[0] + "." if "." in key else ""
+    same = [n for n in names if section and n.startswith(section)]
+    if same:
+        choices = f"names under {section}: {', '.join(same)}"
+    else:
+        plain = [n for n in names if "." not in n]
+        sections = sorted({n.split(".")[0] + "." for n in names if "." in n})
+        choices = "valid names: " + ", ".join(plain + [f"{s}*" for s in sections])
+    hint = f"did you mean {' or '.join(close)}? " if close else ""
+    return f"unknown {what} {key!r}; {hint}{choices}"

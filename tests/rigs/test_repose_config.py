@@ -65,12 +65,21 @@ def test_six_parameter_names_and_dotted_paths_override():
     assert cfg2.particles.templates[1].mass_rate == 0.01
 
 
-def test_unknown_override_lists_valid_names():
+def test_unknown_override_names_the_closest_and_its_sections_names():
     with pytest.raises(DemcalError) as err:
         load_repose_config(None, {"tea_tea_friction": 0.9})
     msg = str(err.value)
     assert err.value.field == "tea_tea_friction"
-    assert "tea_tea_static_friction" in msg and "rig.lift_speed" in msg
+    assert "did you mean tea_tea_static_friction" in msg
+    assert "rig.*" in msg and "solver.*" in msg and "rig.lift_speed" not in msg  # sections, not 90 paths
+    # a typo inside a section: the names of that section only, the closest first
+    with pytest.raises(DemcalError) as err:
+        load_repose_config(None, {"rig.cylinder_diameter": 0.1})
+    msg = str(err.value)
+    assert "did you mean rig.cylinder_inner_diameter_mm" in msg and "names under rig.:" in msg
+    assert "rig.lift_speed" in msg and "solver.dt" not in msg
+    with pytest.raises(DemcalError, match="did you mean solver.dt"):
+        load_repose_config(None, {"solver.dtt": 1e-6})
 
 
 def test_cli_style_pairs_parse_toml_values():

@@ -35,7 +35,7 @@ import numpy as np
 from pydantic import Field, ValidationError, model_validator
 
 from demcal.dem.materials import BondParameters, Interaction, pair_parameter_names, rayleigh_time_step
-from demcal.errors import DemcalError
+from demcal.errors import DemcalError, unknown_name
 from demcal.rigs.config_io import ConfigSection, MaterialConfig, bounded, deep_merge, dotted_paths, read_toml
 from demcal.rigs.config_io import set_dotted, validation_error
 from demcal.rigs.contract import Response, Rig, RigResult
@@ -160,7 +160,7 @@ def config_from_dict(data: Mapping[str, Any], overrides: Mapping[str, Any] | Non
     names = parameter_paths(str(merged["materials"]["particle"]["name"]), str(merged["materials"]["wall"]["name"]))
     for key, value in overrides.items():
         if key not in names:
-            raise DemcalError(f"unknown override {key!r}; valid names: {', '.join([*names, *sorted(valid)])}", field=key)
+            raise DemcalError(unknown_name("override", key, [*names, *sorted(valid)]), field=key)
         set_dotted(merged, names[key], value, key)
     try:
         return InclinedPlaneConfig.model_validate(merged)

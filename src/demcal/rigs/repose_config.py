@@ -25,7 +25,7 @@ from typing import Any, Literal, Mapping
 from pydantic import Field, ValidationError, model_validator
 
 from demcal.dem.materials import pair_parameter_names
-from demcal.errors import DemcalError, read_text, warn
+from demcal.errors import DemcalError, read_text, unknown_name, warn
 from demcal.measure.repose import DEFAULT_N_SECTORS
 from demcal.rigs.config_io import MATERIAL_NAME_PATTERN, MaterialConfig  # noqa: F401 -- re-exported
 from demcal.rigs.config_io import ConfigSection as _Section
@@ -428,10 +428,7 @@ def _apply_overrides(data: dict[str, Any], overrides: Mapping[str, Any]) -> dict
         # List entries (templates) are addressed by index: particles.templates.0.mass_rate
         if path not in valid and not _is_list_path(parts):
             own = sorted(set(parameters) - set(INTERACTION_PARAMETERS))
-            raise DemcalError(
-                f"unknown override {key!r}; valid names: " + ", ".join(own + valid_override_names()),
-                field=key,
-            )
+            raise DemcalError(unknown_name("override", key, own + valid_override_names()), field=key)
         node: Any = data
         for depth, part in enumerate(parts[:-1]):
             if isinstance(node, list):
