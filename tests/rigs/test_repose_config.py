@@ -82,6 +82,24 @@ def test_unknown_override_names_the_closest_and_its_sections_names():
         load_repose_config(None, {"solver.dtt": 1e-6})
 
 
+def test_a_misspelt_toml_key_names_the_setting_it_may_have_meant(tmp_path):
+    cases = {
+        "[rig]\nlift_sped = 0.1\n": ("rig.lift_sped", "did you mean lift_speed?"),
+        "[solvr]\ndt = 1e-6\n": ("solvr", "did you mean solver?"),
+        "lift_speed = 0.1\n": ("lift_speed", "did you mean rig.lift_speed?"),  # a key of another table
+    }
+    for text, (field, hint) in cases.items():
+        path = tmp_path / "rig.toml"
+        path.write_text(text)
+        with pytest.raises(DemcalError) as err:
+            load_repose_config(path)
+        assert err.value.field == field and hint in str(err.value), str(err.value)
+    path.write_text("[rig]\nzzz = 1\n")  # nothing like it: no guess
+    with pytest.raises(DemcalError) as err:
+        load_repose_config(path)
+    assert "did you mean" not in str(err.value) and "is not a known setting" in str(err.value)
+
+
 def test_cli_style_pairs_parse_toml_values():
     out = parse_override_pairs(["rig.lift_speed=0.1", "particles.kind=spheres", 'name="x y"', "output.vtu=false"])
     assert out == {"rig.lift_speed": 0.1, "particles.kind": "spheres", "name": "x y", "output.vtu": False}

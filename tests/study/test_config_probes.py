@@ -56,6 +56,11 @@ BAD = {
     # a misspelt runner option: every run failed with a TypeError
     "misspelt runner option": (study_dict(runner_options={"noise": 0.1}), "runner_options.noise",
                                "takes no option 'noise'"),
+    # a misspelt key says which it may have meant: in the study's tables, and in the rig's
+    "misspelt study key": (study_dict(study={"name": "planted", "sed": 3}), "study.sed",
+                           "unknown key (did you mean seed?)"),
+    "misspelt verification key": (study_dict(verification={"margn_deg": 2.0}), "verification.margn_deg",
+                                  "(did you mean margin_deg?)"),
     # an option of the wrong type: every run failed (or computed with text)
     "runner option as text": (study_dict(runner_options={"noise_sd": "0.2"}), "runner_options.noise_sd",
                               "without quotes (noise_sd = 0.2)"),

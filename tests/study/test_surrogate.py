@@ -161,7 +161,8 @@ def test_space_filling_over_all_factors(tmp_path):
 
 BAD_OPTIONS = {
     "unknown strategy": ({"strategy": {"name": "bayes"}}, "strategy.name", "unknown strategy 'bayes'; use one of: paper, surrogate"),
-    "unknown key": ({"strategy": {"name": "surrogate", "max_run": 50}}, "strategy.max_run", "unknown key"),
+    "unknown key": ({"strategy": {"name": "surrogate", "max_run": 50}}, "strategy.max_run",
+                    "unknown key (did you mean max_runs?)"),
     "budget too small": ({"strategy": {"name": "surrogate", "max_runs": 15}}, "strategy.max_runs",
                          "cannot hold the initial design (12 runs)"),
     "bad literal": ({"strategy": {"name": "surrogate", "inputs": "some"}}, "strategy.inputs", "significant"),

@@ -84,7 +84,11 @@ def validation_error(exc: ValidationError, model: type[BaseModel]) -> DemcalErro
     if kind == "missing":
         msg = "is required but missing; add it to the config"
     elif kind == "extra_forbidden":
-        msg = "is not a known setting; check the spelling (the rig's docs list the keys)"
+        loc_parts = tuple(err.get("loc", ()))
+        hint = did_you_mean(str(loc_parts[-1]), fields_at(model, loc_parts[:-1])) if loc_parts else ""
+        if loc_parts and not hint:  # a key of another section: the full path of the setting it names
+            hint = _path_meant(str(loc_parts[-1]), model)
+        msg = f"is not a known setting{hint}; check the spelling (the rig's docs list the keys)"
     elif "input" in err and kind not in ("model_type",):
         msg = f"{msg}, got {err['input']!r}"
     if why and kind in ("less_than", "less_than_equal"):  # an upper bound says why it is there
@@ -116,6 +120,44 @@ def _bound_reason(root: type[BaseModel], loc) -> str | None:
         model = _item_model(info.annotation)
     extra = getattr(info, "json_schema_extra", None)
     return extra.get("why") if isinstance(extra, dict) else None
+
+
+def fields_at(root: type[BaseModel], loc) -> list[str]:
+    """The setting names of the table at ``loc`` (a path of names and list indices) in ``root``:
+    what an unknown key there could have meant (empty when the path is no table of the model)."""
+    model: Any = root
+    for part in loc:
+        if isinstance(part, int) or (isinstance(part, str) and part.isdigit()):
+            continue
+        fields = getattr(model, "model_fields", None)
+        if not fields or part not in fields:
+            return []
+        model = _item_model(fields[part].annotation)
+    fields = getattr(model, "model_fields", None) or {}
+    return [info.alias or name for name, info in fields.items()]
+
+
+def did_you_mean(key: str, names: list[str]) -> str:
+    """' (did you mean X?)' for the closest of ``names`` to a misspelt ``key``, else ''."""
+    import difflib
+
+    close = difflib.get_close_matches(key, names, n=2, cutoff=0.6)
+    return f" (did you mean {' or '.join(close)}?)" if close else ""
+
+
+def _path_meant(key: str, model: type[BaseModel]) -> str:
+    """' (did you mean SECTION.KEY?)' when ``key`` is (nearly) a setting of another section."""
+    import difflib
+
+    try:
+        paths = dotted_paths(model)
+    except Exception:  # a model without defaults for every section: no guess
+        return ""
+    leaves = {}
+    for path in paths:
+        leaves.setdefault(path.rsplit(".", 1)[-1], []).append(path)
+    close = difflib.get_close_matches(key, list(leaves), n=1, cutoff=0.75)
+    return f" (did you mean {' or '.join(leaves[close[0]][:2])}?)" if close else ""
 
 
 def _item_model(annotation: Any) -> Any:

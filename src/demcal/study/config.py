@@ -20,7 +20,7 @@ from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, Strict, Validati
 
 from demcal.dem.materials import CONTACT_PROPERTIES, PAPER_CODES, pair_parameter_names  # noqa: F401 -- re-exported
 from demcal.errors import DemcalError, read_text
-from demcal.rigs.config_io import MATERIAL_NAME_PATTERN
+from demcal.rigs.config_io import MATERIAL_NAME_PATTERN, did_you_mean, fields_at
 
 # The runner of the registered rigs (demcal.rigs.registry), under the name stored studies hash.
 DEFAULT_RUNNER = "demcal.study.runners:repose_runner"
@@ -385,7 +385,9 @@ _WHY = {
 }
 
 
-def _from_validation_error(error: ValidationError, data: Any) -> DemcalError:
+def _from_validation_error(error: ValidationError, data: Any, model: type[BaseModel] | None = None) -> DemcalError:
+    """The first pydantic error as one DemcalError naming the dotted field; `model` (default
+    StudyConfig) is the one validated, whose names an unknown key may have meant."""
     errors = error.errors(include_url=False)
     first = errors[0]
     field = _dotted(tuple(first["loc"]), data) or "config"
@@ -396,8 +398,8 @@ def _from_validation_error(error: ValidationError, data: Any) -> DemcalError:
     elif first["type"] == "missing" and field == "factors":
         message, fix = "missing", "add [[factors]] tables with name, low and high (e.g. the paper's Table 2)"
     elif first["type"] == "extra_forbidden":
-        message = "unknown key"
         key = str(first["loc"][-1])
+        message = "unknown key" + did_you_mean(key, fields_at(model or StudyConfig, tuple(first["loc"])[:-1]))
         if len(first["loc"]) > 1 and key in StudyConfig.model_fields:
             fix = (f"'{key}' is a top-level key: in TOML, move it above the first [table] header "
                    "(keys after a header belong to that table)")

@@ -92,7 +92,7 @@ def parse_strategy_options(cfg: "StudyConfig") -> BaseModel:
     try:
         return cls.Options.model_validate(table)
     except ValidationError as error:
-        inner = _from_validation_error(error, table)
+        inner = _from_validation_error(error, table, cls.Options)
         message = str(inner).removeprefix(f"{inner.field}: ") if inner.field else str(inner)
         raise DemcalError(message, field=f"strategy.{inner.field}" if inner.field and inner.field != "config"
                           else "strategy") from None
