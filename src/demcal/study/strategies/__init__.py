@@ -30,7 +30,7 @@ from demcal.errors import DemcalError
 if TYPE_CHECKING:
     from demcal.study.config import StudyConfig
     from demcal.study.core import StudyCore
-    from demcal.study.records import Calibration
+    from demcal.study.records import Calibration, VerificationDesign
 
 
 class Strategy:
