@@ -255,7 +255,12 @@ CASES: tuple[Case, ...] = (
     Case("particles-builtin-csv-equals-out", _t("particles", "builtin", "single_bud", "--out", "{d}/t3.npz",
                                                 "--csv", "{d}/t3.npz"), "different files", absent=("{d}/t3.npz",)),
     Case("particles-builtin-radius-1e300", _t("particles", "builtin", "single_bud", "--radius-mm", "1e300"),
-         "no sphere of radius"),
+         "more than twice the single_bud's width 3.8 mm"),
+    # a 40 mm sphere on a 3.8 mm bud was one sphere of density 0.37 kg/m^3, reported as a template
+    Case("particles-builtin-radius-20-mm", _t("particles", "builtin", "single_bud", "--radius-mm", "20"),
+         "--radius-mm: sphere diameter 40 mm is more than twice"),
+    Case("particles-builtin-radius-0", _t("particles", "builtin", "single_bud", "--radius-mm", "0"),
+         "--radius-mm: must be a finite number of millimetres > 0"),
     Case("particles-info-random-bytes-npz", _t("particles", "info", "{d}/binary.npz"), "not an .npz archive"),
     Case("particles-info-object-npz", _t("particles", "info", "{d}/objects.npz"), "Python objects"),
     Case("particles-info-binary-csv", _t("particles", "info", "{d}/binary.csv"), "binary file"),

@@ -292,3 +292,23 @@ def test_an_override_the_particle_kind_ignores_is_a_warning():
     with warnings.catch_warnings():
         warnings.simplefilter("error", DemcalWarning)
         load_repose_config("repose-tiny", {"particles.spheres.radius_mm": 1.5, "tea_tea_static_friction": 0.5})
+
+
+def test_template_spheres_much_wider_than_the_leaf_are_refused_naming_the_radius():
+    from demcal.rigs.repose import build_species
+
+    # the quick preset's 2 mm spheres (4 mm on the 3.8 mm bud: 5 spheres) still build
+    assert len(build_species(load_repose_config("repose-quick"))) == 3
+    cfg = load_repose_config("repose-quick", {"particles.sphere_radius_mm": 5, "particles.contact_radius_mm": 6})
+    with pytest.raises(DemcalError) as err:
+        build_species(cfg)
+    assert err.value.field == "particles.sphere_radius_mm", str(err.value)
+    assert "more than twice the single_bud's width 3.8 mm" in str(err.value)
+    assert "sphere_radius:" not in str(err.value)  # the builder's own argument name is not repeated
+
+
+def test_a_whole_tables_check_does_not_echo_the_table():
+    with pytest.raises(DemcalError) as err:
+        load_repose_config("repose-quick", {"particles.sphere_radius_mm": 5})
+    msg = str(err.value)
+    assert "contact_radius_mm=2.4 is smaller than sphere_radius_mm=5.0" in msg and "{" not in msg, msg

@@ -138,7 +138,15 @@ def builtin(
     from demcal.particles.builtin import load_builtin_template
 
     _check_outputs(out, csv, png)
-    t = load_builtin_template(name, radius_mm * 1e-3)
+    if not (math.isfinite(radius_mm) and radius_mm > 0):
+        raise DemcalError(f"must be a finite number of millimetres > 0, got {radius_mm:g} (the paper: 0.25)",
+                          field="--radius-mm")
+    try:
+        t = load_builtin_template(name, radius_mm * 1e-3)
+    except DemcalError as exc:  # the builder names its argument (m); here the option is --radius-mm
+        if exc.field != "sphere_radius":
+            raise
+        raise DemcalError(str(exc).removeprefix("sphere_radius: "), field="--radius-mm") from None
     _write(t, out, csv, png)
     _check_bodies(t)
     typer.echo(json.dumps(_summary(t), indent=2))

@@ -205,6 +205,15 @@ def build_leaf_template(
             f"sphere diameter {2 * sphere_radius * 1e3:g} mm is below the leaf thickness "
             f"{shape.thickness_mm} mm: the parametric builder makes one layer; fill the mesh instead",
             field="sphere_radius")
+    width_mm = TABLE1_SIZES_MM[name][1] if name in TABLE1_SIZES_MM else None
+    # a sphere more than twice as wide as the component no longer describes it (the coarse quick
+    # preset's 4 mm spheres on the 3.8 mm bud are about as wide as it: 5 of them, still a chain)
+    if width_mm is not None and sphere_radius > width_mm * MM:
+        raise DemcalError(
+            f"sphere diameter {2 * sphere_radius * 1e3:g} mm is more than twice the {name}'s width {width_mm:g} mm "
+            f"(Table 1: {TABLE1_SIZES_MM[name][0]:g} x {width_mm:g} mm): a few spheres much wider than the leaf, "
+            f"their density scaled down to keep its mass, are no model of it; use a radius of at most "
+            f"{width_mm:g} mm (the paper: 0.25; coarse 0.5, 1.0 or 2.0)", field="sphere_radius")
     lo, hi = shape.bounds_mm() * MM
     origin = lattice_origin(sphere_radius)
     xy, kind = lattice_columns(np.append(lo, 0.0), np.append(hi, 0.0), sphere_radius, origin, "hexagonal")

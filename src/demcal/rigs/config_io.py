@@ -89,7 +89,8 @@ def validation_error(exc: ValidationError, model: type[BaseModel]) -> DemcalErro
         if loc_parts and not hint:  # a key of another section: the full path of the setting it names
             hint = _path_meant(str(loc_parts[-1]), model)
         msg = f"is not a known setting{hint}; check the spelling (the rig's docs list the keys)"
-    elif "input" in err and kind not in ("model_type",):
+    elif "input" in err and kind not in ("model_type",) and not isinstance(err["input"], (dict, list)):
+        # (a whole table's check names its own values: the table itself is not repeated)
         msg = f"{msg}, got {err['input']!r}"
     if why and kind in ("less_than", "less_than_equal"):  # an upper bound says why it is there
         msg = f"{msg} ({why})"

@@ -213,8 +213,10 @@ def _load_template(stream, sphere_radius: float, contact_radius: float, field_na
         return Template.load(path)
     try:
         return load_builtin_template(stream.name, sphere_radius=sphere_radius, contact_radius=contact_radius)
-    except DemcalError as exc:
-        raise DemcalError(str(exc), field=f"{field_name}.name") from None
+    except DemcalError as exc:  # the builder's radius is this config's particles.sphere_radius_mm
+        message = str(exc).removeprefix(f"{exc.field}: ") if exc.field else str(exc)
+        where = "particles.sphere_radius_mm" if exc.field == "sphere_radius" else f"{field_name}.name"
+        raise DemcalError(message, field=where) from None
 
 
 def factory_region(cfg: ReposeConfig, species: list[Species]) -> FactoryRegion:
