@@ -185,3 +185,10 @@ def unknown_name(what: str, key: str, valid: list[str] | tuple[str, ...]) -> str
         choices = "valid names: " + ", ".join(plain + [f"{s}*" for s in sections])
     hint = f"did you mean {' or '.join(close)}? " if close else ""
     return f"unknown {what} {key!r}; {hint}{choices}"
+
+
+def refield(exc: DemcalError, fields: dict[str, str], default: str) -> DemcalError:
+    """The same error under the caller's name for its field: a library function names its own
+    argument (sphere_radius), a config or CLI calls it otherwise (particles.sphere_radius_mm)."""
+    message = str(exc).removeprefix(f"{exc.field}: ") if exc.field else str(exc)
+    return DemcalError(message, field=fields.get(exc.field or "", default))

@@ -74,3 +74,14 @@ def test_clump_neighbours_touch():
     centres, radii, bonds = clump_body(3, 0.005)
     gaps = [math.dist(centres[i], centres[j]) for i, j in bonds]
     assert gaps == pytest.approx([0.01] * 3)  # neighbours touch: centre distance 2 r
+
+
+def test_a_template_radius_much_wider_than_the_leaf_names_the_rigs_own_field():
+    from demcal.errors import DemcalError
+    from demcal.rigs.inclined_plane import body_geometry, config_from_dict
+
+    cfg = config_from_dict({}, {"body.kind": "template", "body.template_sphere_radius_mm": 20})
+    with pytest.raises(DemcalError) as err:
+        body_geometry(cfg)
+    assert err.value.field == "body.template_sphere_radius_mm"
+    assert "more than twice the one_bud_one_leaf's width 13.8 mm" in str(err.value)

@@ -9,7 +9,7 @@ from typing import Optional
 
 import typer
 
-from demcal.errors import DemcalError, prepare_output_file, warn
+from demcal.errors import DemcalError, prepare_output_file, refield, warn
 from demcal.lab.properties import DENSEST_MATERIAL_KG_M3
 
 app = typer.Typer(help="Bonded multi-sphere leaf templates: from scans (STL/OBJ/PLY) or Table 1 sizes.",
@@ -146,7 +146,7 @@ def builtin(
     except DemcalError as exc:  # the builder names its argument (m); here the option is --radius-mm
         if exc.field != "sphere_radius":
             raise
-        raise DemcalError(str(exc).removeprefix("sphere_radius: "), field="--radius-mm") from None
+        raise refield(exc, {}, "--radius-mm") from None
     _write(t, out, csv, png)
     _check_bodies(t)
     typer.echo(json.dumps(_summary(t), indent=2))

@@ -35,7 +35,7 @@ import numpy as np
 from pydantic import Field, ValidationError, model_validator
 
 from demcal.dem.materials import BondParameters, Interaction, pair_parameter_names, rayleigh_time_step
-from demcal.errors import DemcalError, unknown_name
+from demcal.errors import DemcalError, refield, unknown_name
 from demcal.rigs.config_io import ConfigSection, MaterialConfig, bounded, deep_merge, dotted_paths, read_toml
 from demcal.rigs.config_io import set_dotted, validation_error
 from demcal.rigs.contract import Response, Rig, RigResult
@@ -211,8 +211,8 @@ def body_geometry(cfg: InclinedPlaneConfig) -> tuple[np.ndarray, np.ndarray, np.
         r = b.template_sphere_radius_mm * 1e-3
         try:
             tpl = load_builtin_template(b.template, sphere_radius=r, contact_radius=1.2 * r)
-        except DemcalError as exc:
-            raise DemcalError(str(exc), field="body.template") from None
+        except DemcalError as exc:  # the builder's radius is body.template_sphere_radius_mm here
+            raise refield(exc, {"sphere_radius": "body.template_sphere_radius_mm"}, "body.template") from None
     return lay_flat(np.asarray(tpl.centres)), np.asarray(tpl.radii), np.asarray(tpl.bonds), tpl.bond_parameters()
 
 

@@ -30,7 +30,7 @@ from typing import Any, Callable
 import numpy as np
 
 from demcal.dem.materials import Material, rayleigh_time_step
-from demcal.errors import DemcalError, warn
+from demcal.errors import DemcalError, refield, warn
 from demcal.rigs.factory import FactoryRegion, ParticleFactory, Species, species_from_arrays, sphere_species
 from demcal.dem.walls import WallMesh, cylinder_mesh
 from demcal.dem.walls import square_plate_mesh as plate_mesh
@@ -214,9 +214,7 @@ def _load_template(stream, sphere_radius: float, contact_radius: float, field_na
     try:
         return load_builtin_template(stream.name, sphere_radius=sphere_radius, contact_radius=contact_radius)
     except DemcalError as exc:  # the builder's radius is this config's particles.sphere_radius_mm
-        message = str(exc).removeprefix(f"{exc.field}: ") if exc.field else str(exc)
-        where = "particles.sphere_radius_mm" if exc.field == "sphere_radius" else f"{field_name}.name"
-        raise DemcalError(message, field=where) from None
+        raise refield(exc, {"sphere_radius": "particles.sphere_radius_mm"}, f"{field_name}.name") from None
 
 
 def factory_region(cfg: ReposeConfig, species: list[Species]) -> FactoryRegion:
