@@ -168,13 +168,23 @@ def strict_json(data, *, indent: int | None = 2) -> str:
     return json.dumps(clean(data), indent=indent, allow_nan=False)
 
 
-def unknown_name(what: str, key: str, valid: list[str] | tuple[str, ...]) -> str:
-    """'unknown WHAT KEY; did you mean ...?' with the names it could be: those of KEY's own section
-    (rig.*), or the sections and plain names when the section itself is unknown -- not the whole list."""
+def closest(key: str, names: list[str] | tuple[str, ...], n: int = 2, cutoff: float = 0.6) -> list[str]:
+    """The names nearest a misspelt ``key`` (difflib's ratio, best first)."""
     import difflib
 
+    return difflib.get_close_matches(key, list(names), n=n, cutoff=cutoff)
+
+
+def did_you_mean(key: str, names: list[str] | tuple[str, ...], n: int = 2, cutoff: float = 0.6) -> str:
+    """' (did you mean X or Y?)' for the names nearest a misspelt ``key``, else ''."""
+    close = closest(key, names, n=n, cutoff=cutoff)
+    return f" (did you mean {' or '.join(close)}?)" if close else ""
+
+
+def unknown_name(what: str, key: str, valid: list[str] | tuple[str, ...]) -> str:
+    """'unknown WHAT KEY (did you mean ...?)' with the names it could be: those of KEY's own section
+    (rig.*), or the sections and plain names when the section itself is unknown -- not the whole list."""
     names = list(dict.fromkeys(valid))
-    close = difflib.get_close_matches(key, names, n=3, cutoff=0.6)
     section = key.split(".")[0] + "." if "." in key else ""
     same = [n for n in names if section and n.startswith(section)]
     if same:
@@ -183,8 +193,7 @@ def unknown_name(what: str, key: str, valid: list[str] | tuple[str, ...]) -> str
         plain = [n for n in names if "." not in n]
         sections = sorted({n.split(".")[0] + "." for n in names if "." in n})
         choices = "valid names: " + ", ".join(plain + [f"{s}*" for s in sections])
-    hint = f"did you mean {' or '.join(close)}? " if close else ""
-    return f"unknown {what} {key!r}; {hint}{choices}"
+    return f"unknown {what} {key!r}{did_you_mean(key, names, n=3)}; {choices}"
 
 
 def refield(exc: DemcalError, fields: dict[str, str], default: str) -> DemcalError:

@@ -144,9 +144,7 @@ def builtin(
     try:
         t = load_builtin_template(name, radius_mm * 1e-3)
     except DemcalError as exc:  # the builder names its argument (m); here the option is --radius-mm
-        if exc.field != "sphere_radius":
-            raise
-        raise refield(exc, {}, "--radius-mm") from None
+        raise refield(exc, {"sphere_radius": "--radius-mm"}, exc.field or "name") from None
     _write(t, out, csv, png)
     _check_bodies(t)
     typer.echo(json.dumps(_summary(t), indent=2))

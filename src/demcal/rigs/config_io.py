@@ -15,7 +15,7 @@ from typing import Any, Mapping
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from demcal.errors import DemcalError, read_text
+from demcal.errors import DemcalError, closest, did_you_mean, read_text
 
 
 class ConfigSection(BaseModel):
@@ -107,8 +107,9 @@ def ctx_keys(ctx: Mapping[str, Any]) -> set[str]:
     return {kind for kind, key in _BOUND_KEYS.items() if key in ctx}
 
 
-def _bound_reason(root: type[BaseModel], loc) -> str | None:
-    """The ``why`` of the field at ``loc`` (a path of names and list indices) in ``root``."""
+def _walk(root: type[BaseModel], loc) -> tuple[Any, Any] | None:
+    """(the model, the field info) at ``loc`` (a path of names and list indices) in ``root``;
+    None when the path leaves the model."""
     model: Any = root
     info = None
     for part in loc:
@@ -119,46 +120,37 @@ def _bound_reason(root: type[BaseModel], loc) -> str | None:
             return None
         info = fields[part]
         model = _item_model(info.annotation)
-    extra = getattr(info, "json_schema_extra", None)
+    return model, info
+
+
+def _bound_reason(root: type[BaseModel], loc) -> str | None:
+    """The ``why`` of the field at ``loc`` (a path of names and list indices) in ``root``."""
+    found = _walk(root, loc)
+    if found is None:
+        return None
+    extra = getattr(found[1], "json_schema_extra", None)
     return extra.get("why") if isinstance(extra, dict) else None
 
 
 def fields_at(root: type[BaseModel], loc) -> list[str]:
     """The setting names of the table at ``loc`` (a path of names and list indices) in ``root``:
     what an unknown key there could have meant (empty when the path is no table of the model)."""
-    model: Any = root
-    for part in loc:
-        if isinstance(part, int) or (isinstance(part, str) and part.isdigit()):
-            continue
-        fields = getattr(model, "model_fields", None)
-        if not fields or part not in fields:
-            return []
-        model = _item_model(fields[part].annotation)
-    fields = getattr(model, "model_fields", None) or {}
+    found = _walk(root, loc)
+    fields = (getattr(found[0], "model_fields", None) or {}) if found is not None else {}
     return [info.alias or name for name, info in fields.items()]
-
-
-def did_you_mean(key: str, names: list[str]) -> str:
-    """' (did you mean X?)' for the closest of ``names`` to a misspelt ``key``, else ''."""
-    import difflib
-
-    close = difflib.get_close_matches(key, names, n=2, cutoff=0.6)
-    return f" (did you mean {' or '.join(close)}?)" if close else ""
 
 
 def _path_meant(key: str, model: type[BaseModel]) -> str:
     """' (did you mean SECTION.KEY?)' when ``key`` is (nearly) a setting of another section."""
-    import difflib
-
     try:
         paths = dotted_paths(model)
     except Exception:  # a model without defaults for every section: no guess
         return ""
-    leaves = {}
+    leaves: dict[str, list[str]] = {}
     for path in paths:
         leaves.setdefault(path.rsplit(".", 1)[-1], []).append(path)
-    close = difflib.get_close_matches(key, list(leaves), n=1, cutoff=0.75)
-    return f" (did you mean {' or '.join(leaves[close[0]][:2])}?)" if close else ""
+    close = closest(key, list(leaves), n=1, cutoff=0.75)
+    return did_you_mean(key, leaves[close[0]][:2], cutoff=0.0) if close else ""
 
 
 def _item_model(annotation: Any) -> Any:

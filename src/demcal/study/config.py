@@ -19,8 +19,8 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, Strict, ValidationError, field_validator, model_validator
 
 from demcal.dem.materials import CONTACT_PROPERTIES, PAPER_CODES, pair_parameter_names  # noqa: F401 -- re-exported
-from demcal.errors import DemcalError, read_text
-from demcal.rigs.config_io import MATERIAL_NAME_PATTERN, did_you_mean, fields_at
+from demcal.errors import DemcalError, did_you_mean, read_text
+from demcal.rigs.config_io import MATERIAL_NAME_PATTERN, fields_at
 
 # The runner of the registered rigs (demcal.rigs.registry), under the name stored studies hash.
 DEFAULT_RUNNER = "demcal.study.runners:repose_runner"
