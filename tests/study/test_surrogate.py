@@ -141,6 +141,53 @@ def test_an_unreachable_target_stops_early_and_says_so(tmp_path):
     assert len(runs) < 30 and not result.verified
 
 
+def test_a_box_where_nothing_matters_and_every_setting_is_on_target_verifies(tmp_path):
+    """No factor has an effect and the whole box gives the target: the screening falls back to its
+    largest contributions (noise), the GP must learn a flat surface, and the study must still stop
+    and verify rather than search the noise to the budget."""
+    from demcal.study.config import parse_study_config
+    from demcal.study.study import run_study
+
+    flat = {**NOISY, "intercept": 32.62, "linear": {}, "interactions": {}, "noise_sd": 0.6}
+    result = run_study(parse_study_config(surrogate_study(runner_options=flat)), tmp_path / "s", inline=True)
+    with StudyStore(tmp_path / "s") as store:
+        runs = store.runs()
+        significant = next(d for d in store.stage("screening")["decisions"] if d["what"] == "significant factors")
+    assert len(significant["value"]) >= 2  # a search slice of the fallback's size, whatever the noise picked
+    assert result.verified and result.verification["decided_by"] == "equivalence"
+    assert result.calibration.uncertainty["stop"] in ("reached", "balanced")
+    assert len(runs) < 60
+
+
+def step_response(params: dict, seed: int, out_dir=None, *, noise_sd: float) -> dict:
+    """A response with a jump: 30 deg + 5 deg once X2 passes 0.2 (coded) + 1 deg per coded X3, so no
+    setting gives 31-34 deg, and the target (32.62) lies in the gap, 1.4-1.6 deg from either side."""
+    import numpy as np
+
+    c2 = 2.0 * (params["tea_tea_static_friction"] - 0.9) / 0.2
+    c3 = 2.0 * (params["tea_tea_rolling_friction"] - 0.105) / 0.19
+    angle = 30.0 + (5.0 if c2 > 0.2 else 0.0) + 1.0 * c3
+    return {"angle_deg": angle + float(np.random.default_rng([seed, 7]).normal(0.0, noise_sd))}
+
+
+def test_a_target_inside_a_jump_of_the_response_is_never_verified(tmp_path):
+    """A smooth GP bridges a jump and predicts the target inside the gap; the verification at fresh
+    seeds must catch it (no setting within the +-1 deg margin exists), with its reason."""
+    from demcal.study.config import parse_study_config
+    from demcal.study.study import run_study
+
+    data = surrogate_study(runner="test_surrogate:step_response")
+    data["runner_options"] = {"noise_sd": 0.6}
+    result = run_study(parse_study_config(data), tmp_path / "s", inline=True)
+    truth = step_response(result.calibrated, 0, noise_sd=0.0)["angle_deg"]
+    assert abs(truth - 32.62) > MARGIN  # by construction: the gap
+    assert not result.verified
+    assert result.verification["equivalence"]["decision"] in ("not equivalent", "undecided")
+    with StudyStore(tmp_path / "s") as store:
+        verdict = next(d for d in store.stage("verification")["decisions"] if d["what"] == "verified")
+    assert verdict["value"] is False and "equivalence test (TOST)" in verdict["reason"]
+
+
 def test_space_filling_over_all_factors(tmp_path):
     from demcal.study.config import parse_study_config
     from demcal.study.study import run_study
