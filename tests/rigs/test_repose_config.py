@@ -312,3 +312,24 @@ def test_a_whole_tables_check_does_not_echo_the_table():
         load_repose_config("repose-quick", {"particles.sphere_radius_mm": 5})
     msg = str(err.value)
     assert "contact_radius_mm=2.4 is smaller than sphere_radius_mm=5.0" in msg and "{" not in msg, msg
+
+
+def test_the_section_guess_needs_a_model_with_defaults_and_names_the_closest_setting():
+    """`_path_meant` guesses SECTION.KEY from a model's defaults; a model that cannot be built
+    without input (a required field) gives no guess instead of an error."""
+    from pydantic import BaseModel
+
+    from demcal.rigs.config_io import _path_meant
+
+    class Required(BaseModel):
+        x: float
+
+    class Section(BaseModel):
+        gravity: float = 9.81
+
+    class Top(BaseModel):
+        sec: Section = Section()
+
+    assert _path_meant("gravty", Required) == ""
+    assert _path_meant("gravty", Top) == " (did you mean sec.gravity?)"
+    assert _path_meant("zzzz", Top) == ""

@@ -144,7 +144,7 @@ def _path_meant(key: str, model: type[BaseModel]) -> str:
     """' (did you mean SECTION.KEY?)' when ``key`` is (nearly) a setting of another section."""
     try:
         paths = dotted_paths(model)
-    except Exception:  # a model without defaults for every section: no guess
+    except ValidationError:  # a model without defaults for every section: no guess
         return ""
     leaves: dict[str, list[str]] = {}
     for path in paths:
