@@ -164,8 +164,11 @@ def step_response(params: dict, seed: int, out_dir=None, *, noise_sd: float) -> 
     setting gives 31-34 deg, and the target (32.62) lies in the gap, 1.4-1.6 deg from either side."""
     import numpy as np
 
-    c2 = 2.0 * (params["tea_tea_static_friction"] - 0.9) / 0.2
-    c3 = 2.0 * (params["tea_tea_rolling_friction"] - 0.105) / 0.19
+    from demcal.doe.factors import Factor
+
+    factors = {name: Factor(name, low, high) for name, low, high in TABLE2}
+    c2 = float(factors["tea_tea_static_friction"].to_coded(params["tea_tea_static_friction"]))
+    c3 = float(factors["tea_tea_rolling_friction"].to_coded(params["tea_tea_rolling_friction"]))
     angle = 30.0 + (5.0 if c2 > 0.2 else 0.0) + 1.0 * c3
     return {"angle_deg": angle + float(np.random.default_rng([seed, 7]).normal(0.0, noise_sd))}
 
