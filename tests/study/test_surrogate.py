@@ -101,6 +101,32 @@ def test_every_run_of_the_sequence_says_why(surrogate_run):
     assert len(grids) == k * (k - 1) // 2 and all(len(g["mean"]) == len(g["sd"]) == 31 for g in grids)
 
 
+def test_batch_fill_replicates_a_candidate_already_run(tmp_path):
+    from demcal.study.config import parse_study_config
+    from demcal.study.study import run_study
+
+    data = surrogate_study(strategy={"name": "surrogate", "max_runs": 40, "batch": 2, "batch_fill": "replicates"})
+    result = run_study(parse_study_config(data), tmp_path / "study", inline=True)
+    assert abs(noise_free(result.calibrated) - 32.62) < MARGIN  # still calibrates
+    with StudyStore(tmp_path / "study") as store:
+        sequence = {s["name"]: s for s in store.stages()}["surrogate"]["sequence"]
+    batches: dict[int, list[dict]] = {}
+    for s in sequence:
+        batches.setdefault(s["batch"], []).append(s)
+    seen: set[tuple] = set()
+    replicated = 0
+    for number in sorted(batches):
+        batch = batches[number]
+        key = tuple(sorted(batch[0]["params"].items()))
+        if key in seen:  # the candidate is a setting already run: the batch measures it again
+            assert all(tuple(sorted(s["params"].items())) == key and s["kind"] == "replicate" for s in batch)
+            replicated += 1
+        seen.update(tuple(sorted(s["params"].items())) for s in batch)
+    assert replicated >= 1
+    # a new candidate still gets its replicate (the noise measured) or a variance-reducing point
+    assert any(b[0]["kind"] == "candidate" for b in batches.values())
+
+
 def test_verification_seeds_are_never_used_elsewhere(surrogate_run):
     _, _, runs, _ = surrogate_run
     verification = {r.seed for r in runs if r.stage == "verification"}

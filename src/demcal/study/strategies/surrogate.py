@@ -18,9 +18,12 @@
    settles on a well-known setting that is off target rather than try an unknown one on it: its
    sigma^2 rewards what is known.) Each
    batch runs the candidate, a replicate of it while the seed noise has fewer than 2 degrees of
-   freedom, then the points that most reduce the posterior variance at the candidate (half the
-   weight) and at the settings next most likely on the target contour (the other half), the GP
-   conditioned on the batch's pending points ("kriging believer").
+   freedom; with `batch_fill = "replicates"`, where the candidate is a setting already run (its
+   runs kept it the candidate), the rest of the batch replicates it: a run at the set informs its
+   angle with no shape bias, a run elsewhere only through the kernel; otherwise the points that
+   most reduce the posterior variance at the candidate (half the weight) and at the settings next
+   most likely on the target contour (the other half), the GP conditioned on the batch's pending
+   points ("kriging believer").
 4. Stop, on the chance that the study ends placed AND verified: S = P(|f - target| < m and a
    TOST of the runs left passes), f ~ N(mu, s^2) at the candidate (`success_probability`), the
    seed sd averaged over its posterior (the white noise with its residual degrees of freedom
@@ -80,6 +83,9 @@ class Options(BaseModel):
     prior: dict[str, float] = Field(default_factory=dict)  # preferred values (actual units); default the middles
     prior_weight: float = Field(default=0.25, ge=0, le=1)  # probability a corner (vs the prior) must gain to be preferred
     keep_run_settings: bool = True  # a setting already run needs no preference to stay the candidate
+    # the batch beside a candidate already run: variance-reducing points, or replicates of it
+    # (docs/study.md: sd 0.25 deg median 29 runs instead of 33; sd 2 and 5 deg rates unchanged)
+    batch_fill: Literal["variance", "replicates"] = "variance"
     # a seed sd measured beforehand (e.g. benchmarks/repose_seeds.py: 10 seeds at one setting) and its
     # degrees of freedom (runs - 1 per setting): pooled with the study's own replicates
     seed_sd_deg: float | None = Field(default=None, gt=0, le=30)
@@ -812,6 +818,12 @@ class Strategy(_Strategy):
             reasons.append({"kind": "replicate", "mean": best["mean"], "sd": best["sd"], "reason": (
                 f"a replicate of the candidate: the seed noise is measured by repeated settings ({df} degree(s) of "
                 f"freedom so far, {MIN_REPLICATE_DF} wanted) before the model's sd is trusted")})
+        if self.options.batch_fill == "replicates" and tuple(best["x"]) in observed:
+            while len(chosen) < q:  # the candidate's own runs: its angle measured, no shape bias
+                chosen.append(best["x"])
+                reasons.append({"kind": "replicate", "mean": best["mean"], "sd": best["sd"], "reason": (
+                    "a replicate of the candidate, a setting already run: its runs measure the set's angle "
+                    "without the model's shape bias (strategy.batch_fill = 'replicates')")})
         near, weights = self._contour_weights(model, best, candidates, target, margin)
         while len(chosen) < q:
             fantasy = model.conditioned(np.array(chosen))
