@@ -84,7 +84,7 @@ class Options(BaseModel):
     prior_weight: float = Field(default=0.25, ge=0, le=1)  # probability a corner (vs the prior) must gain to be preferred
     keep_run_settings: bool = True  # a setting already run needs no preference to stay the candidate
     # the batch beside a candidate already run: variance-reducing points, or replicates of it
-    # (docs/study.md: sd 0.25 deg median 29 runs instead of 33; sd 2 and 5 deg rates unchanged)
+    # (docs/study.md: sd 0.25 deg median 29 runs instead of 33; sd 2 and 5 deg within the seed sets' spread)
     batch_fill: Literal["variance", "replicates"] = "variance"
     # a seed sd measured beforehand (e.g. benchmarks/repose_seeds.py: 10 seeds at one setting) and its
     # degrees of freedom (runs - 1 per setting): pooled with the study's own replicates
