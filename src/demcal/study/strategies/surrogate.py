@@ -824,7 +824,8 @@ class Strategy(_Strategy):
                 reasons.append({"kind": "replicate", "mean": best["mean"], "sd": best["sd"], "reason": (
                     "a replicate of the candidate, a setting already run: its runs measure the set's angle "
                     "without the model's shape bias (strategy.batch_fill = 'replicates')")})
-        near, weights = self._contour_weights(model, best, candidates, target, margin)
+        if len(chosen) < q:  # places left for variance-reducing points: where they should teach the model
+            near, weights = self._contour_weights(model, best, candidates, target, margin)
         while len(chosen) < q:
             fantasy = model.conditioned(np.array(chosen))
             pool = np.vstack([candidates, np.array(chosen), self._observed(model)])
