@@ -347,3 +347,57 @@ def test_a_dask_local_cluster_runs_the_surrogate_batches(tmp_path, surrogate_run
     pids = {int(r.host.split(":")[1]) for r in runs}
     assert pids <= worker_pids and len(pids) == 2  # both workers ran the batches
     assert result.calibrated == uninterrupted.calibrated
+
+
+def coded_levels(params: dict) -> dict:
+    # c = 2 (x - mid) / (high - low)
+    return {n: 2.0 * (params[n] - 0.5 * (lo + hi)) / (hi - lo) for n, lo, hi in TABLE2 if n in params}
+
+
+def test_the_path_search_keeps_every_search_run_on_one_line_through_the_prior(tmp_path):
+    import numpy as np
+
+    from demcal.study.config import parse_study_config
+    from demcal.study.study import run_study
+
+    data = surrogate_study(strategy={"name": "surrogate", "max_runs": 60, "batch": 2, "search": "path"})
+    result = run_study(parse_study_config(data), tmp_path / "study", inline=True)
+    with StudyStore(tmp_path / "study") as store:
+        surrogate = {s["name"]: s for s in store.stages()}["surrogate"]
+    path = next(d for d in surrogate["decisions"] if d["what"] == "search path")["value"]
+    active = list(result.significant)
+    assert set(path["direction"]) == set(active)
+    # the direction follows the planted main effects (X2 2.0, X3 1.5, X5 1.0: all rising, X2 most)
+    direction = np.array([path["direction"][n] for n in active])
+    assert np.all(direction > 0) and path["direction"]["tea_tea_static_friction"] == pytest.approx(1.0)
+    # the path runs corner to corner (the prior is the middle) and its ends bracket the target
+    low, high = coded_levels(path["from"]), coded_levels(path["to"])
+    assert all(low[n] == pytest.approx(-1.0) and high[n] == pytest.approx(1.0) for n in active)
+    middles = {n: 0.5 * (lo + hi) for n, lo, hi in TABLE2}
+    assert noise_free({**middles, **path["from"]}) < 32.62 < noise_free({**middles, **path["to"]})
+    # every search run and the calibrated set lie on x(t) = clip(t d, -1, 1)
+    line = np.clip(np.linspace(-3.0, 3.0, 60001)[:, None] * direction[None, :], -1.0, 1.0)
+    settings = [s["coded"] for s in surrogate["sequence"]] + [coded_levels(result.calibrated)]
+    for coded in settings:
+        x = np.array([coded[n] for n in active])
+        assert float(np.min(np.max(np.abs(line - x), axis=1))) < 1e-4
+    assert abs(noise_free(result.calibrated) - 32.62) < MARGIN / 2
+    assert result.verification["verified"]
+
+
+def test_the_box_search_spreads_over_the_slice_and_still_calibrates(tmp_path):
+    import numpy as np
+
+    from demcal.study.config import parse_study_config
+    from demcal.study.study import run_study
+
+    data = surrogate_study(strategy={"name": "surrogate", "max_runs": 60, "batch": 2, "search": "box"})
+    result = run_study(parse_study_config(data), tmp_path / "study", inline=True)
+    assert abs(noise_free(result.calibrated) - 32.62) < MARGIN / 2 and result.verification["verified"]
+    with StudyStore(tmp_path / "study") as store:
+        surrogate = {s["name"]: s for s in store.stages()}["surrogate"]
+    assert "search path" not in [d["what"] for d in surrogate["decisions"]]
+    # off one line: the run settings span more than one direction from the prior (the middle)
+    active = list(result.significant)
+    settings = np.array([[s["coded"][n] for n in active] for s in surrogate["sequence"]])
+    assert len(active) >= 2 and np.linalg.matrix_rank(settings, tol=0.05) >= 2

@@ -9,7 +9,15 @@
    points are repeated, the pooled replicate variance bounds the white noise from below (its
    lower 95 % confidence limit), so the model cannot explain seed noise as shape.
 3. Sequential batches of `batch` points (default: the executor's width -- 2 local cores, the
-   worker threads of a Dask cluster). The calibration candidate maximises the posterior
+   worker threads of a Dask cluster). The candidate is sought on one search path fixed by the
+   initial runs (`search = "path"`, the default): the line through the prior along the searched
+   factors' main effects (least squares; the direction of the paper's steepest ascent), clipped
+   to the box from the corner they predict lowest to the one they predict highest. It crosses
+   the target wherever the main effects say the box reaches it, and the runs pin down that one
+   crossing as a 1-D root instead of spreading over the (k-1)-dimensional target contour, where
+   each setting has one or two runs and the GP's dips decide (docs/study.md: sd 2 deg, 360
+   studies, accuracy / verified 0.831 / 0.775 -> 0.872 / 0.825). `search = "box"`: anywhere on
+   the searched slice. The calibration candidate maximises the posterior
    probability P(|f(x) - target| < m) -- the stop rule's own quantity -- less a small preference
    for the prior (default the centre of the ranges) that picks one setting among the many on the
    target contour: prior_weight * mean squared coded distance; a setting already run competes
@@ -95,6 +103,10 @@ class Options(BaseModel):
     length_scale_bounds: Annotated[tuple[float, float], Strict(False)] = (0.3, 100.0)  # coded units (the box is 2 wide); a TOML array
     restarts: int = Field(default=4, ge=0, le=50)
     candidates: int = Field(default=2048, ge=64, le=65536)
+    # where the calibration candidate is sought: on one path fixed by the initial runs ("path": the
+    # line through the prior along the searched factors' main effects, clipped to the box, corner to
+    # corner), or anywhere on the searched slice ("box")
+    search: Literal["box", "path"] = "path"
 
     @model_validator(mode="after")
     def _bounds(self) -> "Options":
@@ -387,6 +399,9 @@ class Strategy(_Strategy):
         self._prior = prior
         batch = self._batch_size()
         candidates = self._candidates(prior)
+        path = self._path(prior, X, y) if opt.search == "path" else None
+        sought = candidates if path is None else path
+        self._where = "" if path is None else " on the search path"
         sequence: list[dict[str, Any]] = []
         iterations: list[dict[str, Any]] = []
         planned = {r.point: r for r in core.stored_runs(STAGE)}  # what a killed study had planned
@@ -396,13 +411,24 @@ class Strategy(_Strategy):
             f"+-{margin:g} deg: " + ("set in the config (strategy.margin_deg)" if opt.margin_deg else
                                      f"half the verification margin {verification_margin:g} deg; the other half "
                                      "is left to the verification mean's CI"))))
+        if path is not None:
+            decisions.append(Decision("search path", {"direction": dict(zip(active, self._direction.tolist())),
+                                                      "from": self._actual(path[0]), "to": self._actual(path[-1])}, (
+                "the candidate is sought on one path, fixed by the initial runs: the line through the prior along "
+                "the searched factors' main effects (least squares), clipped to the box, from the corner they "
+                "predict lowest to the one they predict highest; it crosses the target wherever the box reaches "
+                "it, and its runs pin down one crossing instead of spreading along the whole target contour")))
+        elif opt.search == "path":
+            decisions.append(Decision("search path", None, (
+                "the initial runs show no main effect of the searched factors to lay a path along; the candidate "
+                "is sought over the whole box")))
         decisions.append(Decision("batch size", batch, (
             ("set in the config (strategy.batch)" if opt.batch else f"the executor runs {batch} at once")
             + "; kept for the whole study (stored), so a resumed study plans the same batches")))
         stop_reason, stop_kind = "", ""
         while True:
             model = self._fit(X, y)
-            best = self._candidate(model, candidates, target, margin, prior)
+            best = self._candidate(model, sought, target, margin, prior, refine=path is None)
             noise_sd = math.sqrt(model.noise_var)
             left = opt.max_runs - self._used
             outlook = self._outlook(model, best, X, y, left, batch, target, margin, verification_margin)
@@ -457,7 +483,7 @@ class Strategy(_Strategy):
                 stop_reason = self._budget_message(best, outlook, margin, verification_margin)
                 break
             q = min(batch, room)
-            points, reasons = self._plan_batch(model, best, candidates, target, margin, q, next_point, planned)
+            points, reasons = self._plan_batch(model, best, sought, target, margin, q, next_point, planned)
             results = core.evaluate(STAGE, points)
             for spec, result, why in zip(points, results, reasons):
                 coded = self._coded(spec.params, names)
@@ -746,6 +772,28 @@ class Strategy(_Strategy):
         unit = qmc.Sobol(d=len(self.active), scramble=True, seed=CANDIDATE_SEED).random_base2(m)
         return np.vstack([self._embed(2.0 * unit - 1.0), np.zeros(len(self.names)), prior])
 
+    def _path(self, prior: np.ndarray, X: np.ndarray, y: np.ndarray, count: int = 2049) -> np.ndarray | None:
+        """The path the candidate is sought on: x(t) = clip(p + t d, -1, 1), p the prior, d the
+        searched factors' main effects (least squares on the initial runs, every factor coded),
+        from the corner the effects predict lowest to the one they predict highest. Under the
+        main-effects model its angle runs over the box's whole range, so it crosses the target
+        where the box can reach it; on one line the runs pin the crossing down as a 1-D root
+        instead of spreading over a (k-1)-dimensional contour."""
+        design = np.column_stack([np.ones(len(y)), X])
+        effects = np.linalg.lstsq(design, y, rcond=None)[0][1:]  # y = b0 + sum b_j c_j
+        d = effects[self._search]
+        if not np.all(np.isfinite(d)) or float(np.max(np.abs(d))) <= 1e-12:
+            return None
+        d = d / float(np.max(np.abs(d)))
+        self._direction = d
+        p = prior[self._search]
+        moving = np.abs(d) > 1e-9
+        ends = np.concatenate([(np.sign(d[moving]) - p[moving]) / d[moving], (-np.sign(d[moving]) - p[moving]) / d[moving]])
+        t = np.linspace(float(np.min(ends)), float(np.max(ends)), count)
+        points = np.round(np.clip(p[None, :] + t[:, None] * d[None, :], -1.0, 1.0), 9)
+        moved = np.concatenate([[True], np.any(np.diff(points, axis=0) != 0.0, axis=1)])
+        return self._embed(points[moved])  # in order along t, the low end first
+
     def _observed_rows(self, model: "Model") -> np.ndarray:
         """Every run (repeats kept) on the search slice."""
         others = np.setdiff1d(np.arange(len(self.names)), self._search)
@@ -771,7 +819,7 @@ class Strategy(_Strategy):
         return -(log_within(post, target, margin) + np.log(preference))
 
     def _candidate(self, model: Model, candidates: np.ndarray, target: float, margin: float,
-                   prior: np.ndarray) -> dict[str, Any]:
+                   prior: np.ndarray, refine: bool = True) -> dict[str, Any]:
         from scipy.optimize import minimize
 
         pool = np.vstack([candidates, self._observed(model)])
@@ -783,7 +831,7 @@ class Strategy(_Strategy):
             x = self._embed(z[None, :])
             return float(self._loss(model.posterior(x), x, target, margin, prior)[0])
 
-        for start in pool[np.argsort(loss, kind="stable")[:3]]:
+        for start in pool[np.argsort(loss, kind="stable")[:3 if refine else 0]]:
             result = minimize(objective, start[self._search], method="L-BFGS-B", bounds=[(-1.0, 1.0)] * k,
                               options={"maxiter": 60})
             if result.fun < best_loss - 1e-12:
@@ -808,7 +856,7 @@ class Strategy(_Strategy):
         observed = {tuple(np.round(row, 6)) for row in model.X}
         reasons = [{"kind": "replicate" if tuple(best["x"]) in observed else "candidate", "mean": best["mean"],
                     "sd": best["sd"], "reason": (
-                        f"the calibration candidate: the setting most likely within the margin of {target:g} deg "
+                        f"the calibration candidate: the setting{self._where} most likely within the margin of {target:g} deg "
                         f"near the prior (predicted {best['mean']:.3f} +- {best['sd']:.3f} deg, P within +-{margin:g} = "
                         f"{best['probability']:.3f})" + (" -- a replicate of a point already run" if
                                                           tuple(best["x"]) in observed else ""))}]
