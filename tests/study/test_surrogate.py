@@ -401,3 +401,29 @@ def test_the_box_search_spreads_over_the_slice_and_still_calibrates(tmp_path):
     active = list(result.significant)
     settings = np.array([[s["coded"][n] for n in active] for s in surrogate["sequence"]])
     assert len(active) >= 2 and np.linalg.matrix_rank(settings, tol=0.05) >= 2
+
+
+def test_a_path_that_misses_the_target_is_left_for_the_box(tmp_path):
+    """A saddle: the main effects point along the diagonal where X2 X3 lifts the angle (36 + 5 c^2
+    along it: never the target), while the off-diagonal corners hold it (36 - 5 + ...). The path
+    laid by the main effects cannot reach the target; the box can, and the search goes there."""
+    from demcal.study.config import parse_study_config
+    from demcal.study.study import run_study
+
+    saddle = {"intercept": 36.0, "noise_sd": 0.5, "quadratic": {},
+              "linear": {n: 0.0 for n, _, _ in TABLE2} | {"tea_tea_static_friction": 1.0, "tea_tea_rolling_friction": 1.0},
+              "interactions": {"tea_tea_static_friction*tea_tea_rolling_friction": 5.0}}
+    searched = ["tea_tea_static_friction", "tea_tea_rolling_friction"]
+    data = surrogate_study(runner_options=saddle, screening={"significant": searched},
+                           strategy={"name": "surrogate", "max_runs": 60, "batch": 2, "search": "path"})
+    result = run_study(parse_study_config(data), tmp_path / "study", inline=True)
+    with StudyStore(tmp_path / "study") as store:
+        surrogate = {s["name"]: s for s in store.stages()}["surrogate"]
+    path_decisions = [d for d in surrogate["decisions"] if d["what"] == "search path"]
+    assert [d["value"] for d in path_decisions][1:] == ["left for the box"]
+    assert "no setting on the path is likely" in path_decisions[1]["reason"]
+    # on the path (the diagonal) the angle never falls below 35.8 deg; the set found lies off it
+    assert abs(noise_free(result.calibrated, saddle) - 32.62) < MARGIN / 2
+    c = coded_levels(result.calibrated)
+    assert c["tea_tea_static_friction"] * c["tea_tea_rolling_friction"] < -0.3
+    assert result.verification["verified"]

@@ -16,8 +16,9 @@
    the target wherever the main effects say the box reaches it, and the runs pin down that one
    crossing as a 1-D root instead of spreading over the (k-1)-dimensional target contour, where
    each setting has one or two runs and the GP's dips decide (docs/study.md: sd 2 deg, 360
-   studies, accuracy / verified 0.831 / 0.775 -> 0.872 / 0.825). `search = "box"`: anywhere on
-   the searched slice. The calibration candidate maximises the posterior
+   studies, accuracy / verified 0.831 / 0.775 -> 0.872 / 0.825). Where the path misses the
+   target (a saddle: no setting on it likely within the margin, the box holding one) the search
+   leaves it for the box. `search = "box"`: anywhere on the searched slice. The calibration candidate maximises the posterior
    probability P(|f(x) - target| < m) -- the stop rule's own quantity -- less a small preference
    for the prior (default the centre of the ranges) that picks one setting among the many on the
    target contour: prior_weight * mean squared coded distance; a setting already run competes
@@ -73,6 +74,11 @@ CANDIDATE_SEED = 20241  # the fixed Sobol candidate set (determinism)
 # never decides: its seed noise is not yet measured by replicates)
 MIN_SEQUENTIAL = 2
 MIN_REPLICATE_DF = 2  # replicate pairs asked for until the seed noise has this many degrees of freedom
+# the search leaves the path for the box when the path's best setting is this unlikely within the
+# placement margin (predicted > 2.5 sd off) while the box holds one at least this likely, and ten
+# times more (an uncertain box rarely reaches 0.5: P within +-m of a setting known to +-4m is ~0.2)
+PATH_MISSES = 0.01
+BOX_REACHES = 0.05
 
 
 class Options(BaseModel):
@@ -428,7 +434,22 @@ class Strategy(_Strategy):
         stop_reason, stop_kind = "", ""
         while True:
             model = self._fit(X, y)
+            on_slice = len(y) - initial_count
+            measured = self._replicates(X, y)[1] >= MIN_REPLICATE_DF or opt.batch == 1 and on_slice >= 2 * MIN_SEQUENTIAL
+            ready = on_slice >= MIN_SEQUENTIAL and measured
             best = self._candidate(model, sought, target, margin, prior, refine=path is None)
+            if path is not None and ready and best["probability"] < PATH_MISSES:
+                box = self._candidate(model, candidates, target, margin, prior)
+                if box["probability"] >= max(BOX_REACHES, 10.0 * best["probability"]):
+                    # the main effects laid the path where the target is not (an interaction, a
+                    # curvature): the box holds settings the model puts on target; search there
+                    decisions.append(Decision("search path", "left for the box", (
+                        f"after {self._used} runs no setting on the path is likely within +-{margin:g} deg of "
+                        f"{target:g} deg (best P = {best['probability']:.3g}, predicted {best['mean']:.3f} +- "
+                        f"{best['sd']:.3f} deg), while the box holds one at P = {box['probability']:.3f} (predicted "
+                        f"{box['mean']:.3f} deg): the response is not what the main effects say along the path, "
+                        "so the rest of the search is over the whole searched slice")))
+                    path, sought, self._where, best = None, candidates, "", box
             noise_sd = math.sqrt(model.noise_var)
             left = opt.max_runs - self._used
             outlook = self._outlook(model, best, X, y, left, batch, target, margin, verification_margin)
@@ -442,9 +463,6 @@ class Strategy(_Strategy):
                                "runs_per_verified_now": outlook["cost_now"],
                                "runs_per_verified_after_search": outlook["cost_later"],
                                "noise_sd_nodes_deg": outlook["noise_sd"]})
-            on_slice = len(y) - initial_count
-            measured = self._replicates(X, y)[1] >= MIN_REPLICATE_DF or opt.batch == 1 and on_slice >= 2 * MIN_SEQUENTIAL
-            ready = on_slice >= MIN_SEQUENTIAL and measured
             if ready and outlook["now"] >= opt.probability:
                 stop_kind = "reached"
                 stop_reason = (f"P(|angle - {target:g}| < {margin:g} deg and the verification passes with the "
