@@ -18,10 +18,10 @@
    each setting has one or two runs and the GP's dips decide (docs/study.md: sd 2 deg, 360
    studies, accuracy / verified 0.831 / 0.775 -> 0.872 / 0.825). Where the path misses the
    target (a saddle: no setting on it likely within the margin, the box holding one) the search
-   leaves it for the box. `search = "box"`: anywhere on the searched slice. The calibration candidate maximises the posterior
-   probability P(|f(x) - target| < m) -- the stop rule's own quantity -- less a small preference
-   for the prior (default the centre of the ranges) that picks one setting among the many on the
-   target contour: prior_weight * mean squared coded distance; a setting already run competes
+   leaves it for the box. `search = "box"`: anywhere on the searched slice.
+   The calibration candidate maximises the posterior probability P(|f(x) - target| < m) -- the
+   stop rule's own quantity -- less a small preference for the prior (default the centre of the
+   ranges) that picks one setting among the many on the target contour (or the path's crossings): prior_weight * mean squared coded distance; a setting already run competes
    without that penalty (keep_run_settings), so the candidate stays where its runs are.
    (Minimising the expected squared deviation (mu - target)^2 + sigma^2 instead, tried first,
    settles on a well-known setting that is off target rather than try an unknown one on it: its
@@ -405,7 +405,8 @@ class Strategy(_Strategy):
         self._prior = prior
         batch = self._batch_size()
         candidates = self._candidates(prior)
-        path = self._path(prior, X, y) if opt.search == "path" else None
+        laid = self._path(prior, X, y) if opt.search == "path" else None
+        path, direction = laid if laid is not None else (None, None)
         sought = candidates if path is None else path
         self._where = "" if path is None else " on the search path"
         sequence: list[dict[str, Any]] = []
@@ -418,12 +419,15 @@ class Strategy(_Strategy):
                                      f"half the verification margin {verification_margin:g} deg; the other half "
                                      "is left to the verification mean's CI"))))
         if path is not None:
-            decisions.append(Decision("search path", {"direction": dict(zip(active, self._direction.tolist())),
-                                                      "from": self._actual(path[0]), "to": self._actual(path[-1])}, (
+            ends = {"from": self._actual(path[0]), "to": self._actual(path[-1])}
+            decisions.append(Decision("search path", {"direction": dict(zip(active, direction.tolist())), **ends}, (
                 "the candidate is sought on one path, fixed by the initial runs: the line through the prior along "
-                "the searched factors' main effects (least squares), clipped to the box, from the corner they "
-                "predict lowest to the one they predict highest; it crosses the target wherever the box reaches "
-                "it, and its runs pin down one crossing instead of spreading along the whole target contour")))
+                "the searched factors' main effects (least squares; coded direction "
+                + ", ".join(f"{n} {v:+.3g}" for n, v in zip(active, direction)) + "), clipped to the box, from "
+                "the corner they predict lowest (" + ", ".join(f"{n} {v:g}" for n, v in ends["from"].items())
+                + ") to the one they predict highest (" + ", ".join(f"{n} {v:g}" for n, v in ends["to"].items())
+                + "); it crosses the target wherever the box reaches it, and its runs pin down one crossing "
+                "instead of spreading along the whole target contour")))
         elif opt.search == "path":
             decisions.append(Decision("search path", None, (
                 "the initial runs show no main effect of the searched factors to lay a path along; the candidate "
@@ -790,27 +794,28 @@ class Strategy(_Strategy):
         unit = qmc.Sobol(d=len(self.active), scramble=True, seed=CANDIDATE_SEED).random_base2(m)
         return np.vstack([self._embed(2.0 * unit - 1.0), np.zeros(len(self.names)), prior])
 
-    def _path(self, prior: np.ndarray, X: np.ndarray, y: np.ndarray, count: int = 2049) -> np.ndarray | None:
+    def _path(self, prior: np.ndarray, X: np.ndarray, y: np.ndarray,
+              count: int = 2049) -> tuple[np.ndarray, np.ndarray] | None:
         """The path the candidate is sought on: x(t) = clip(p + t d, -1, 1), p the prior, d the
         searched factors' main effects (least squares on the initial runs, every factor coded),
         from the corner the effects predict lowest to the one they predict highest. Under the
         main-effects model its angle runs over the box's whole range, so it crosses the target
         where the box can reach it; on one line the runs pin the crossing down as a 1-D root
-        instead of spreading over a (k-1)-dimensional contour."""
+        instead of spreading over a (k-1)-dimensional contour. Returns the path's settings, in order
+        along t (the low end first), and d scaled to a largest component of 1."""
         design = np.column_stack([np.ones(len(y)), X])
         effects = np.linalg.lstsq(design, y, rcond=None)[0][1:]  # y = b0 + sum b_j c_j
         d = effects[self._search]
         if not np.all(np.isfinite(d)) or float(np.max(np.abs(d))) <= 1e-12:
             return None
         d = d / float(np.max(np.abs(d)))
-        self._direction = d
         p = prior[self._search]
         moving = np.abs(d) > 1e-9
         ends = np.concatenate([(np.sign(d[moving]) - p[moving]) / d[moving], (-np.sign(d[moving]) - p[moving]) / d[moving]])
         t = np.linspace(float(np.min(ends)), float(np.max(ends)), count)
         points = np.round(np.clip(p[None, :] + t[:, None] * d[None, :], -1.0, 1.0), 9)
         moved = np.concatenate([[True], np.any(np.diff(points, axis=0) != 0.0, axis=1)])
-        return self._embed(points[moved])  # in order along t, the low end first
+        return self._embed(points[moved]), d
 
     def _observed_rows(self, model: "Model") -> np.ndarray:
         """Every run (repeats kept) on the search slice."""
