@@ -21,7 +21,8 @@
    leaves it for the box. `search = "box"`: anywhere on the searched slice.
    The calibration candidate maximises the posterior probability P(|f(x) - target| < m) -- the
    stop rule's own quantity -- less a small preference for the prior (default the centre of the
-   ranges) that picks one setting among the many on the target contour (or the path's crossings): prior_weight * mean squared coded distance; a setting already run competes
+   ranges) that picks one setting among the many on the target contour (or the path's
+   crossings): prior_weight * mean squared coded distance; a setting already run competes
    without that penalty (keep_run_settings), so the candidate stays where its runs are.
    (Minimising the expected squared deviation (mu - target)^2 + sigma^2 instead, tried first,
    settles on a well-known setting that is off target rather than try an unknown one on it: its
