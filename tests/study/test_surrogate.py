@@ -427,3 +427,33 @@ def test_a_path_that_misses_the_target_is_left_for_the_box(tmp_path):
     c = coded_levels(result.calibrated)
     assert c["tea_tea_static_friction"] * c["tea_tea_rolling_friction"] < -0.3
     assert result.verification["verified"]
+
+
+def test_a_factor_the_slice_needs_joins_the_search(tmp_path):
+    """The screening keeps the two largest effects (top_k = 2: X2, X3) and holds X5 at its middle,
+    but on that slice the angle never falls below 33.5 deg (39 - 3 - 2.5 at the corner): the
+    target 32.62 deg needs X5 towards its high level too. The search sees the slice cannot reach
+    it and adds X5 (its screening effect points the way), then calibrates on the larger slice."""
+    from demcal.study.config import parse_study_config
+    from demcal.study.study import run_study
+
+    needs_x5 = {"intercept": 39.0, "noise_sd": 0.5, "quadratic": {}, "interactions": {},
+                "linear": {n: 0.0 for n, _, _ in TABLE2} | {"tea_tea_static_friction": -3.0,
+                                                             "tea_tea_rolling_friction": -2.5,
+                                                             "tea_pvc_static_friction": -1.5}}
+    data = surrogate_study(runner_options=needs_x5, screening={"selection": "top_k", "top_k": 2})
+    result = run_study(parse_study_config(data), tmp_path / "study", inline=True)
+    with StudyStore(tmp_path / "study") as store:
+        surrogate = {s["name"]: s for s in store.stages()}["surrogate"]
+    assert list(result.significant) == ["tea_tea_static_friction", "tea_tea_rolling_friction",
+                                        "tea_pvc_static_friction"]
+    recruited = [d for d in surrogate["decisions"] if d["what"] == "recruited factor"]
+    assert len(recruited) == 1 and list(recruited[0]["value"]) == ["tea_pvc_static_friction"]
+    assert recruited[0]["value"]["tea_pvc_static_friction"] == 0.8  # its high level: towards the target
+    assert "cannot reach" in recruited[0]["reason"]
+    probes = [s for s in surrogate["sequence"] if s["kind"] == "probe"]
+    assert len(probes) == 2 and all(s["params"]["tea_pvc_static_friction"] == 0.8 for s in probes)
+    # without X5 the nearest the slice gets is 33.5 deg, 0.88 off; with it the set is on target
+    assert abs(noise_free(result.calibrated, needs_x5) - 32.62) < MARGIN / 2
+    assert coded_levels(result.calibrated)["tea_pvc_static_friction"] > 0.3
+    assert result.verification["verified"]

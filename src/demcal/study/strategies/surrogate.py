@@ -18,7 +18,13 @@
    each setting has one or two runs and the GP's dips decide (docs/study.md: sd 2 deg, 360
    studies, accuracy / verified 0.831 / 0.775 -> 0.872 / 0.825). Where the path misses the
    target (a saddle: no setting on it likely within the margin, the box holding one) the search
-   leaves it for the box. `search = "box"`: anywhere on the searched slice.
+   leaves it for the box. `search = "box"`: anywhere on the searched slice. Where the slice
+   itself cannot reach the target (its setting nearest the target predicted beyond it, P >= 0.9,
+   once the seed noise is measured) a factor the screening held joins the search: the one whose
+   screening main effect moves the angle towards the target with the largest t (at least 1) at
+   the measured seed sd; two runs probe it at that level from the nearest setting, and the path
+   goes on along it (decision "recruited factor"; never where screening.significant names the
+   factors).
    The calibration candidate maximises the posterior probability P(|f(x) - target| < m) -- the
    stop rule's own quantity -- less a small preference for the prior (default the centre of the
    ranges) that picks one setting among the many on the target contour (or the path's
@@ -80,6 +86,11 @@ MIN_REPLICATE_DF = 2  # replicate pairs asked for until the seed noise has this 
 # times more (an uncertain box rarely reaches 0.5: P within +-m of a setting known to +-4m is ~0.2)
 PATH_MISSES = 0.01
 BOX_REACHES = 0.05
+# a held factor joins the search once the slice's nearest setting to the target is this likely
+# beyond it (the target outside the slice's reach), if its screening effect points the way with
+# at least this t (its coefficient over its standard error at the measured seed sd)
+RECRUIT_BEYOND = 0.9
+RECRUIT_T = 1.0
 
 
 class Options(BaseModel):
@@ -455,6 +466,26 @@ class Strategy(_Strategy):
                         f"{box['mean']:.3f} deg): the response is not what the main effects say along the path, "
                         "so the rest of the search is over the whole searched slice")))
                     path, sought, self._where, best = None, candidates, "", box
+            probe = None
+            # (factors the user named in screening.significant are the searched ones: none joins them)
+            if ready and opt.inputs == "significant" and cfg.screening.significant is None:
+                recruit = self._recruit(model, sought, candidates, X[:initial_count], y[:initial_count], target)
+                if recruit is not None:
+                    name, probe, start, reason = recruit
+                    j = names.index(name)
+                    self.active = active = [n for n in names if n in active or n == name]
+                    fixed.pop(name, None)
+                    self._search = np.array([names.index(n) for n in active])
+                    prior[j] = self._coded_value(name, opt.prior.get(name, cfg.factor(name).middle))
+                    candidates = self._candidates(prior)
+                    if path is not None:  # the path goes on from its nearest setting along the new factor
+                        steps = np.linspace(0.0, 1.0, 257)[1:, None]
+                        path = np.vstack([path, np.round(start[None, :] + steps * (probe - start)[None, :], 9)])
+                        sought = path
+                    else:
+                        sought = candidates
+                    decisions.append(Decision("recruited factor", {name: self._actual_value(name, probe[j])}, reason))
+                    best = self._candidate(model, sought, target, margin, prior, refine=path is None)
             noise_sd = math.sqrt(model.noise_var)
             left = opt.max_runs - self._used
             outlook = self._outlook(model, best, X, y, left, batch, target, margin, verification_margin)
@@ -468,7 +499,7 @@ class Strategy(_Strategy):
                                "runs_per_verified_now": outlook["cost_now"],
                                "runs_per_verified_after_search": outlook["cost_later"],
                                "noise_sd_nodes_deg": outlook["noise_sd"]})
-            if ready and outlook["now"] >= opt.probability:
+            if probe is None and ready and outlook["now"] >= opt.probability:
                 stop_kind = "reached"
                 stop_reason = (f"P(|angle - {target:g}| < {margin:g} deg and the verification passes with the "
                                f"{outlook['runs']} runs left) = {outlook['now']:.3f} >= {opt.probability} at the "
@@ -477,12 +508,12 @@ class Strategy(_Strategy):
                 break
             # only once the seed noise is measured: an early model that explains noise as shape
             # can put the whole box on one side of the target by mistake
-            reach = self._reachable(model, candidates, target, y) if ready else None
+            reach = self._reachable(model, candidates, target, y) if ready and probe is None else None
             if reach is not None:
                 stop_kind, stop_reason = "unreachable", reach
                 break
             # (with no chance at all, now or later, the search goes on to the budget, which says what it would take)
-            if ready and outlook["more"] == 0 and outlook["now"] >= 1e-3 and (
+            if probe is None and ready and outlook["more"] == 0 and outlook["now"] >= 1e-3 and (
                     outlook["now"] >= BALANCED_FLOOR * opt.probability or outlook["now"] >= outlook["later"]):
                 stop_kind = "balanced"
                 later = (f"at least {outlook['cost_later']:.0f} after more search" if math.isfinite(outlook["cost_later"])
@@ -506,7 +537,7 @@ class Strategy(_Strategy):
                 stop_reason = self._budget_message(best, outlook, margin, verification_margin)
                 break
             q = min(batch, room)
-            points, reasons = self._plan_batch(model, best, sought, target, margin, q, next_point, planned)
+            points, reasons = self._plan_batch(model, best, sought, target, margin, q, next_point, planned, probe)
             results = core.evaluate(STAGE, points)
             for spec, result, why in zip(points, results, reasons):
                 coded = self._coded(spec.params, names)
@@ -875,7 +906,16 @@ class Strategy(_Strategy):
                 "expected_squared_deviation": (mean - target) ** 2 + sd**2}
 
     def _plan_batch(self, model: Model, best: dict[str, Any], candidates: np.ndarray, target: float, margin: float,
-                    q: int, first_point: int, planned: dict) -> tuple[list[DesignPoint], list[dict]]:
+                    q: int, first_point: int, planned: dict,
+                    probe: np.ndarray | None = None) -> tuple[list[DesignPoint], list[dict]]:
+        if probe is not None:  # a factor just joined the search: its setting towards the target, replicated
+            post = model.posterior(probe[None, :])
+            chosen = [probe] * q
+            reasons = [{"kind": "probe", "mean": float(post.mean[0]), "sd": float(post.sd[0]), "reason": (
+                "the factor that joined the search, at the level its screening effect says moves the angle towards "
+                "the target, from the slice's setting nearest the target: runs there show whether it reaches "
+                "(the model knows the factor only from the screening)")}] * q
+            return self._design_points(chosen, first_point, planned), reasons
         chosen: list[np.ndarray] = [best["x"]]
         observed = {tuple(np.round(row, 6)) for row in model.X}
         reasons = [{"kind": "replicate" if tuple(best["x"]) in observed else "candidate", "mean": best["mean"],
@@ -911,6 +951,9 @@ class Strategy(_Strategy):
                                 "earlier points counted as pending" + (" -- a replicate: the seed noise dominates "
                                                                       "there" if replicate else ""))})
             chosen.append(z)
+        return self._design_points(chosen, first_point, planned), reasons
+
+    def _design_points(self, chosen: list[np.ndarray], first_point: int, planned: dict) -> list[DesignPoint]:
         points = []
         for i, x in enumerate(chosen):
             number = first_point + i
@@ -924,7 +967,7 @@ class Strategy(_Strategy):
                                   f"(recomputed {params}); keeping the stored plan")
                 params = dict(stored.params)
             points.append(DesignPoint(number, params, 1))
-        return points, reasons
+        return points
 
     def _contour_weights(self, model: Model, best: dict[str, Any], candidates: np.ndarray, target: float,
                          margin: float, count: int = 32) -> tuple[np.ndarray, np.ndarray]:
@@ -940,6 +983,49 @@ class Strategy(_Strategy):
         near = np.vstack([best["x"][None, :], candidates[order]])
         weights = np.concatenate([[0.5], 0.5 * score / float(np.sum(score))])
         return near, weights
+
+    def _recruit(self, model: Model, sought: np.ndarray, candidates: np.ndarray, X0: np.ndarray, y0: np.ndarray,
+                 target: float) -> tuple[str, np.ndarray, np.ndarray, str] | None:
+        """A held factor to add to the search when the searched slice cannot reach the target: every
+        setting of it (the path's and the box's) is predicted on one side of the target, the
+        nearest one sought beyond it with P >= RECRUIT_BEYOND, and a factor the screening left at
+        its middle has a main effect that moves the angle towards the target (t >= RECRUIT_T: the least-squares coefficient on the initial runs over its standard error
+        sigma sqrt[(D'D)^-1]_jj at the measured seed sd sigma). A 12-run screening at a seed sd of
+        the effects' size misses factors the target needs (benchmark corner_only, sd 5: X2 or X3
+        missed in most failed studies). Returns (factor, probe, start, reason): the probe is the
+        nearest setting with the factor at that level, start the nearest setting itself."""
+        held = [j for j, n in enumerate(self.names) if n not in self.active]
+        if not held or len(y0) <= len(self.names) + 1:
+            return None
+        whole = model.posterior(candidates).mean - target
+        post = model.posterior(sought)
+        gap = post.mean - target
+        if np.any(np.concatenate([gap, whole]) > 0) and np.any(np.concatenate([gap, whole]) < 0):
+            return None  # the slice's predictions bracket the target: it crosses somewhere
+        i = int(np.argmin(np.abs(gap)))
+        off, sd = float(gap[i]), max(float(post.sd[i]), 1e-12)
+        beyond = float(stats.norm.cdf(abs(off) / sd))
+        if beyond < RECRUIT_BEYOND:
+            return None
+        design = np.column_stack([np.ones(len(y0)), X0])
+        coef = np.linalg.lstsq(design, y0, rcond=None)[0]
+        se = np.sqrt(model.noise_var * np.diag(np.linalg.pinv(design.T @ design)))  # sigma^2 (D'D)^-1
+        t = {j: abs(float(coef[j + 1])) / max(float(se[j + 1]), 1e-12) for j in held}
+        j = max(held, key=lambda k: (t[k], -k))
+        if t[j] < RECRUIT_T:
+            return None
+        level = -math.copysign(1.0, off) * math.copysign(1.0, float(coef[j + 1]))  # towards the target
+        start = sought[i].copy()
+        probe = start.copy()
+        probe[j] = level
+        name = self.names[j]
+        reason = (f"after {self._used} runs the searched slice's setting nearest the target is predicted "
+                  f"{post.mean[i]:.3f} +- {sd:.3f} deg, beyond {target:g} deg with P = {beyond:.3f}: the slice cannot "
+                  f"reach it. {name}, held at its middle since the screening, has a main effect of "
+                  f"{2.0 * float(coef[j + 1]):+.3g} deg low to high (t = {t[j]:.2f} at the measured seed sd "
+                  f"{math.sqrt(model.noise_var):.3g} deg) that moves the angle towards the target, so it is "
+                  f"searched from now on, first at its {'high' if level > 0 else 'low'} level from that setting")
+        return name, probe, start, reason
 
     def _reachable(self, model: Model, candidates: np.ndarray, target: float, y: np.ndarray) -> str | None:
         """A reason to stop when the whole box is predicted (99 %) above or below the target, and
