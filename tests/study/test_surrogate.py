@@ -457,3 +457,9 @@ def test_a_factor_the_slice_needs_joins_the_search(tmp_path):
     assert abs(noise_free(result.calibrated, needs_x5) - 32.62) < MARGIN / 2
     assert coded_levels(result.calibrated)["tea_pvc_static_friction"] > 0.3
     assert result.verification["verified"]
+    # the runs before it joined name it at its middle level, so the report maps them over every pair
+    assert all(s["params"]["tea_pvc_static_friction"] == 0.7 for s in surrogate["sequence"][:probes[0]["point"] - 1])
+    from demcal.report import build_report
+
+    html = build_report(tmp_path / "study").read_text()
+    assert "recruited factor" in html and html.count("gp-") >= 3

@@ -474,7 +474,11 @@ class Strategy(_Strategy):
                     name, probe, start, reason = recruit
                     j = names.index(name)
                     self.active = active = [n for n in names if n in active or n == name]
-                    fixed.pop(name, None)
+                    held_at = fixed.pop(name)
+                    # the runs so far had it at its held level: every row names every searched factor
+                    for row in sequence:
+                        row["params"][name] = held_at
+                        row["coded"][name] = self._coded_value(name, held_at)
                     self._search = np.array([names.index(n) for n in active])
                     prior[j] = self._coded_value(name, opt.prior.get(name, cfg.factor(name).middle))
                     candidates = self._candidates(prior)
