@@ -993,8 +993,9 @@ class Strategy(_Strategy):
         """A held factor to add to the search when the searched slice cannot reach the target: every
         setting of it (the path's and the box's) is predicted on one side of the target, the
         nearest one sought beyond it with P >= RECRUIT_BEYOND, and a factor the screening left at
-        its middle has a main effect that moves the angle towards the target (t >= RECRUIT_T: the least-squares coefficient on the initial runs over its standard error
-        sigma sqrt[(D'D)^-1]_jj at the measured seed sd sigma). A 12-run screening at a seed sd of
+        its middle has a main effect that moves the angle towards the target (t >= RECRUIT_T: the
+        least-squares coefficient on the initial runs over its standard error sigma
+        sqrt[(D'D)^-1]_jj at the measured seed sd sigma). A 12-run screening at a seed sd of
         the effects' size misses factors the target needs (benchmark corner_only, sd 5: X2 or X3
         missed in most failed studies). Returns (factor, probe, start, reason): the probe is the
         nearest setting with the factor at that level, start the nearest setting itself."""
