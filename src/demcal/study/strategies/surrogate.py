@@ -220,6 +220,14 @@ def expected_verification_runs(offset: float, sd: float, noise_sd: float, margin
     return float(min(most, max(first, needed)))
 
 
+def main_effects(X: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Main effects of every coded factor by least squares, y = b0 + sum b_j c_j, and their
+    variances per unit seed variance, [(D'D)^-1]_jj (D the design with its intercept column)."""
+    design = np.column_stack([np.ones(len(y)), X])
+    coef = np.linalg.lstsq(design, y, rcond=None)[0]
+    return coef[1:], np.diag(np.linalg.pinv(design.T @ design))[1:]
+
+
 class Model:
     """A fitted GP of the angle over the coded active factors."""
 
@@ -417,7 +425,8 @@ class Strategy(_Strategy):
         self._prior = prior
         batch = self._batch_size()
         candidates = self._candidates(prior)
-        laid = self._path(prior, X, y) if opt.search == "path" else None
+        effects = main_effects(X, y)  # of the initial runs: the path's direction, a recruit's evidence
+        laid = self._path(prior, effects[0]) if opt.search == "path" else None
         path, direction = laid if laid is not None else (None, None)
         sought = candidates if path is None else path
         self._where = "" if path is None else " on the search path"
@@ -468,8 +477,10 @@ class Strategy(_Strategy):
                     path, sought, self._where, best = None, candidates, "", box
             probe = None
             # (factors the user named in screening.significant are the searched ones: none joins them)
-            if ready and opt.inputs == "significant" and cfg.screening.significant is None:
-                recruit = self._recruit(model, sought, candidates, X[:initial_count], y[:initial_count], target)
+            # (and only where the initial runs outnumber the main-effects model's terms)
+            if ready and opt.inputs == "significant" and cfg.screening.significant is None \
+                    and initial_count > len(names) + 1:
+                recruit = self._recruit(model, sought, candidates, effects, target)
                 if recruit is not None:
                     name, probe, start, reason = recruit
                     j = names.index(name)
@@ -830,7 +841,7 @@ class Strategy(_Strategy):
         unit = qmc.Sobol(d=len(self.active), scramble=True, seed=CANDIDATE_SEED).random_base2(m)
         return np.vstack([self._embed(2.0 * unit - 1.0), np.zeros(len(self.names)), prior])
 
-    def _path(self, prior: np.ndarray, X: np.ndarray, y: np.ndarray,
+    def _path(self, prior: np.ndarray, effects: np.ndarray,
               count: int = 2049) -> tuple[np.ndarray, np.ndarray] | None:
         """The path the candidate is sought on: x(t) = clip(p + t d, -1, 1), p the prior, d the
         searched factors' main effects (least squares on the initial runs, every factor coded),
@@ -839,8 +850,6 @@ class Strategy(_Strategy):
         where the box can reach it; on one line the runs pin the crossing down as a 1-D root
         instead of spreading over a (k-1)-dimensional contour. Returns the path's settings, in order
         along t (the low end first), and d scaled to a largest component of 1."""
-        design = np.column_stack([np.ones(len(y)), X])
-        effects = np.linalg.lstsq(design, y, rcond=None)[0][1:]  # y = b0 + sum b_j c_j
         d = effects[self._search]
         if not np.all(np.isfinite(d)) or float(np.max(np.abs(d))) <= 1e-12:
             return None
@@ -988,8 +997,8 @@ class Strategy(_Strategy):
         weights = np.concatenate([[0.5], 0.5 * score / float(np.sum(score))])
         return near, weights
 
-    def _recruit(self, model: Model, sought: np.ndarray, candidates: np.ndarray, X0: np.ndarray, y0: np.ndarray,
-                 target: float) -> tuple[str, np.ndarray, np.ndarray, str] | None:
+    def _recruit(self, model: Model, sought: np.ndarray, candidates: np.ndarray,
+                 effects: tuple[np.ndarray, np.ndarray], target: float) -> tuple[str, np.ndarray, np.ndarray, str] | None:
         """A held factor to add to the search when the searched slice cannot reach the target: every
         setting of it (the path's and the box's) is predicted on one side of the target, the
         nearest one sought beyond it with P >= RECRUIT_BEYOND, and a factor the screening left at
@@ -1000,7 +1009,8 @@ class Strategy(_Strategy):
         missed in most failed studies). Returns (factor, probe, start, reason): the probe is the
         nearest setting with the factor at that level, start the nearest setting itself."""
         held = [j for j, n in enumerate(self.names) if n not in self.active]
-        if not held or len(y0) <= len(self.names) + 1:
+        coef, unscaled = effects
+        if not held or not np.all(np.isfinite(coef)):
             return None
         whole = model.posterior(candidates).mean - target
         post = model.posterior(sought)
@@ -1012,14 +1022,12 @@ class Strategy(_Strategy):
         beyond = float(stats.norm.cdf(abs(off) / sd))
         if beyond < RECRUIT_BEYOND:
             return None
-        design = np.column_stack([np.ones(len(y0)), X0])
-        coef = np.linalg.lstsq(design, y0, rcond=None)[0]
-        se = np.sqrt(model.noise_var * np.diag(np.linalg.pinv(design.T @ design)))  # sigma^2 (D'D)^-1
-        t = {j: abs(float(coef[j + 1])) / max(float(se[j + 1]), 1e-12) for j in held}
+        se = np.sqrt(model.noise_var * unscaled)  # sigma^2 (D'D)^-1
+        t = {j: abs(float(coef[j])) / max(float(se[j]), 1e-12) for j in held}
         j = max(held, key=lambda k: (t[k], -k))
         if t[j] < RECRUIT_T:
             return None
-        level = -math.copysign(1.0, off) * math.copysign(1.0, float(coef[j + 1]))  # towards the target
+        level = -math.copysign(1.0, off) * math.copysign(1.0, float(coef[j]))  # towards the target
         start = sought[i].copy()
         probe = start.copy()
         probe[j] = level
@@ -1027,7 +1035,7 @@ class Strategy(_Strategy):
         reason = (f"after {self._used} runs the searched slice's setting nearest the target is predicted "
                   f"{post.mean[i]:.3f} +- {sd:.3f} deg, beyond {target:g} deg with P = {beyond:.3f}: the slice cannot "
                   f"reach it. {name}, held at its middle since the screening, has a main effect of "
-                  f"{2.0 * float(coef[j + 1]):+.3g} deg low to high (t = {t[j]:.2f} at the measured seed sd "
+                  f"{2.0 * float(coef[j]):+.3g} deg low to high (t = {t[j]:.2f} at the measured seed sd "
                   f"{math.sqrt(model.noise_var):.3g} deg) that moves the angle towards the target, so it is "
                   f"searched from now on, first at its {'high' if level > 0 else 'low'} level from that setting")
         return name, probe, start, reason
