@@ -255,6 +255,8 @@ BAD_OPTIONS = {
     "length scales": ({"strategy": {"name": "surrogate", "length_scale_bounds": [2.0, 1.0]}}, "strategy",
                       "0 < low < high"),
     "verification max": ({"verification": {"runs": 10, "max_runs": 5}}, "verification", "below runs"),
+    "placement weight": ({"strategy": {"name": "surrogate", "placement_weight": -1.0}}, "strategy.placement_weight",
+                         "greater than or equal to 0"),
 }
 
 

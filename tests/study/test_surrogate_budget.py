@@ -248,3 +248,31 @@ def test_one_look_where_the_sequential_plan_would_take_most_runs_anyway():
     # sequential plan stays (it saves most of the 30 runs left)
     quiet = _outlook(32.65, 0.08, 0.25, left=30, margin=0.5)
     assert not quiet["one_look"] and quiet["expected_verification_runs"] < 10
+
+
+def test_placement_weight_searches_on_where_the_placement_is_still_unsure():
+    """strategy.placement_weight w: the runs one verified calibration costs become N_j / (S_j P_j^w),
+    P_j = P(|f - T| < m). A candidate 0.08 deg off with sd 0.6 against m = 1 deg, seed sd 2, 24 runs
+    left: the joint chance alone says stop (balanced), the placement weighed once more says search."""
+    def outlook(weight: float):
+        verification = SimpleNamespace(alpha=ALPHA, runs=5, max_runs=None, looks=4)
+        cfg = SimpleNamespace(verification=verification, verification_test="equivalence")
+        strategy = Strategy(SimpleNamespace(cfg=cfg), Options(max_runs=60, batch=2, placement_weight=weight))
+        strategy._used = 30
+        model = _FixedModel(32.7, 0.6, 2.0**2)
+        return strategy._outlook(model, {"x": np.zeros(1)}, np.zeros((0, 1)), np.zeros(0), 24, 2, 32.62, 1.0, 2.0)
+
+    plain, weighed = outlook(0.0), outlook(1.0)
+    assert plain["more"] == 0 and weighed["more"] > 0
+    assert weighed["more"] <= 24 - weighed["floor"]  # never into the verification's floor
+    assert weighed["now"] == pytest.approx(plain["now"])  # the chance itself is the same
+    # stopping now costs the plain N / S divided by P(|f - T| < 1), f - T ~ N(0.08, 0.6^2), by hand
+    placed_now = stats.norm.cdf((1.0 - 0.08) / 0.6) - stats.norm.cdf((-1.0 - 0.08) / 0.6)
+    assert weighed["cost_now"] == pytest.approx(plain["cost_now"] / placed_now, rel=1e-9)
+
+
+def test_placement_weight_is_checked():
+    assert Options(placement_weight=1.0).placement_weight == 1.0
+    for bad in (-0.5, 5.0):
+        with pytest.raises(ValueError, match="placement_weight"):
+            Options(placement_weight=bad)

@@ -45,7 +45,8 @@
    seed sd averaged over its posterior (the white noise with its residual degrees of freedom
    n - tr(H)). "reached": S >= probability (0.95); "balanced": no number of further search runs
    (each one a run the verification loses) is expected to raise S -- the budget is split between
-   search and verification by the measured seed sd, not by a fixed share; "budget": the runs
+   search and verification by the measured seed sd, not by a fixed share (with placement_weight w
+   the runs are weighed as N / (S P^w), P = P(|f - T| < m): more search, less verification); "budget": the runs
    left are what a TOST on target needs (80 % power) -- then the decision says how many runs it
    would take; "unreachable": the box is predicted (99 %) wholly above or below the target. m is
    the placement margin (default half the verification margin).
@@ -125,6 +126,11 @@ class Options(BaseModel):
     # line through the prior along the searched factors' main effects, clipped to the box, corner to
     # corner), or anywhere on the searched slice ("box")
     search: Literal["box", "path"] = "path"
+    # how much more the set's placement weighs than its verification where the budget is split:
+    # the search goes on while some j more runs lower N_j / (S_j P_j^w), P_j = P(|f - T| < m)
+    # (docs/study.md: 1 -> sd 2 deg accuracy 0.872 -> 0.883, sd 5 deg 0.894 -> 0.914, sd 5 deg
+    # verified 0.811 -> 0.797, sd 0.25 deg median 27 -> 29 runs)
+    placement_weight: float = Field(default=0.0, ge=0.0, le=4.0)
 
     @model_validator(mode="after")
     def _bounds(self) -> "Options":
@@ -788,6 +794,7 @@ class Strategy(_Strategy):
         x = best["x"][None, :]
         first = max(cfg.verification.runs, floor) if equivalence else cfg.verification.runs  # the first look
         single = np.zeros(len(horizon), dtype=bool)
+        placed = np.ones(len(horizon))  # P(|f - T| < m) after j more search runs (placement_weight > 0)
         sequential_runs = np.zeros(len(horizon))
         states = []  # (offset, spread, tau) of f - target at each seed-noise node, for each j
         for var in nodes:
@@ -814,10 +821,15 @@ class Strategy(_Strategy):
                 level, expected = cfg.verification.alpha, float(runs)
             value[i] = np.mean([success_probability(o, s, t, runs, margin, verification_margin, level)
                                 for o, s, t in (st[i] for st in states)])
+            if self.options.placement_weight > 0:
+                placed[i] = np.mean([float(within(Posterior(np.array([o]), np.array([s])), 0.0, margin)[0])
+                                     for o, s, _ in (st[i] for st in states)])
             verifying[i] = expected
         # a study that ends unverified is run again: the runs one verified calibration costs are
         # N / S, N = the runs so far + j more search runs + the verification's expected runs
-        cost = (self._used + np.array(horizon) + verifying) / np.maximum(value, 1e-9)
+        # (with placement_weight w: N / (S P^w), the placement counted once more per unit of w)
+        weight = placed ** self.options.placement_weight if self.options.placement_weight > 0 else 1.0
+        cost = (self._used + np.array(horizon) + verifying) / np.maximum(value * weight, 1e-9)
         later = float(np.max(value[1:])) if len(value) > 1 else 0.0
         return {"now": float(value[0]), "later": later, "more": int(horizon[int(np.argmin(cost))]),
                 "runs": int(min(left, cap)), "floor": floor, "one_look": bool(single[0]), "cost_now": float(cost[0]),
