@@ -102,15 +102,15 @@ class _FixedModel:
         return Posterior(np.array([self.mean]), np.array([self.sd]))
 
 
-def _strategy(max_runs: int = 60, verification_max_runs=None) -> Strategy:
+def _strategy(max_runs: int = 60, verification_max_runs=None, **options) -> Strategy:
     verification = SimpleNamespace(alpha=ALPHA, runs=5, max_runs=verification_max_runs, looks=4)
     cfg = SimpleNamespace(verification=verification, verification_test="equivalence")
-    strategy = Strategy(SimpleNamespace(cfg=cfg), Options(max_runs=max_runs, batch=2))
+    strategy = Strategy(SimpleNamespace(cfg=cfg), Options(max_runs=max_runs, batch=2, **options))
     return strategy
 
 
-def _outlook(mean: float, sd: float, noise_sd: float, left: int, margin: float = 2.0, used: int = 20):
-    strategy = _strategy()
+def _outlook(mean: float, sd: float, noise_sd: float, left: int, margin: float = 2.0, used: int = 20, **options):
+    strategy = _strategy(**options)
     strategy._used = used
     model = _FixedModel(mean, sd, noise_sd**2)
     empty = np.zeros((0, 1))
@@ -254,15 +254,7 @@ def test_placement_weight_searches_on_where_the_placement_is_still_unsure():
     """strategy.placement_weight w: the runs one verified calibration costs become N_j / (S_j P_j^w),
     P_j = P(|f - T| < m). A candidate 0.08 deg off with sd 0.6 against m = 1 deg, seed sd 2, 24 runs
     left: the joint chance alone says stop (balanced), the placement weighed once more says search."""
-    def outlook(weight: float):
-        verification = SimpleNamespace(alpha=ALPHA, runs=5, max_runs=None, looks=4)
-        cfg = SimpleNamespace(verification=verification, verification_test="equivalence")
-        strategy = Strategy(SimpleNamespace(cfg=cfg), Options(max_runs=60, batch=2, placement_weight=weight))
-        strategy._used = 30
-        model = _FixedModel(32.7, 0.6, 2.0**2)
-        return strategy._outlook(model, {"x": np.zeros(1)}, np.zeros((0, 1)), np.zeros(0), 24, 2, 32.62, 1.0, 2.0)
-
-    plain, weighed = outlook(0.0), outlook(1.0)
+    plain, weighed = (_outlook(32.7, 0.6, 2.0, left=24, used=30, placement_weight=w) for w in (0.0, 1.0))
     assert plain["more"] == 0 and weighed["more"] > 0
     assert weighed["more"] <= 24 - weighed["floor"]  # never into the verification's floor
     assert weighed["now"] == pytest.approx(plain["now"])  # the chance itself is the same

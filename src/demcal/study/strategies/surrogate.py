@@ -794,7 +794,7 @@ class Strategy(_Strategy):
         x = best["x"][None, :]
         first = max(cfg.verification.runs, floor) if equivalence else cfg.verification.runs  # the first look
         single = np.zeros(len(horizon), dtype=bool)
-        placed = np.ones(len(horizon))  # P(|f - T| < m) after j more search runs (placement_weight > 0)
+        placed = np.zeros(len(horizon))  # P(|f - T| < m) after j more search runs
         sequential_runs = np.zeros(len(horizon))
         states = []  # (offset, spread, tau) of f - target at each seed-noise node, for each j
         for var in nodes:
@@ -805,9 +805,10 @@ class Strategy(_Strategy):
                            for j in horizon])
         for i, j in enumerate(horizon):
             runs = min(max(left - j, 0), cap)
+            placed[i] = np.mean([float(within(Posterior(np.array([o]), np.array([s])), 0.0, margin)[0])
+                                 for o, s, _ in (st[i] for st in states)])
             if not equivalence:  # the t-test decides: the placement alone
-                value[i] = np.mean([float(within(Posterior(np.array([o]), np.array([s])), 0.0, margin)[0])
-                                    for o, s, _ in (st[i] for st in states)])
+                value[i] = placed[i]
                 verifying[i] = min(first, runs)
                 continue
             # the sequential plan's expected runs, each look at its nominal level; where they are
@@ -821,15 +822,12 @@ class Strategy(_Strategy):
                 level, expected = cfg.verification.alpha, float(runs)
             value[i] = np.mean([success_probability(o, s, t, runs, margin, verification_margin, level)
                                 for o, s, t in (st[i] for st in states)])
-            if self.options.placement_weight > 0:
-                placed[i] = np.mean([float(within(Posterior(np.array([o]), np.array([s])), 0.0, margin)[0])
-                                     for o, s, _ in (st[i] for st in states)])
             verifying[i] = expected
         # a study that ends unverified is run again: the runs one verified calibration costs are
         # N / S, N = the runs so far + j more search runs + the verification's expected runs
         # (with placement_weight w: N / (S P^w), the placement counted once more per unit of w)
-        weight = placed ** self.options.placement_weight if self.options.placement_weight > 0 else 1.0
-        cost = (self._used + np.array(horizon) + verifying) / np.maximum(value * weight, 1e-9)
+        cost = (self._used + np.array(horizon) + verifying) / np.maximum(
+            value * placed ** self.options.placement_weight, 1e-9)
         later = float(np.max(value[1:])) if len(value) > 1 else 0.0
         return {"now": float(value[0]), "later": later, "more": int(horizon[int(np.argmin(cost))]),
                 "runs": int(min(left, cap)), "floor": floor, "one_look": bool(single[0]), "cost_now": float(cost[0]),
