@@ -257,6 +257,8 @@ BAD_OPTIONS = {
     "verification max": ({"verification": {"runs": 10, "max_runs": 5}}, "verification", "below runs"),
     "placement weight": ({"strategy": {"name": "surrogate", "placement_weight": -1.0}}, "strategy.placement_weight",
                          "greater than or equal to 0"),
+    "noise posterior": ({"strategy": {"name": "surrogate", "noise_posterior": "reml"}}, "strategy.noise_posterior",
+                        "'corrected' or 'profile'"),
 }
 
 

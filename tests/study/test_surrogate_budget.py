@@ -268,3 +268,37 @@ def test_placement_weight_is_checked():
     for bad in (-0.5, 5.0):
         with pytest.raises(ValueError, match="placement_weight"):
             Options(placement_weight=bad)
+
+
+def test_profile_noise_posterior_is_the_chi_square_posterior_of_replicate_groups():
+    """noise_posterior = "profile": with r runs at each of k settings far apart (the GP fits every
+    group's mean freely, its amplitude refitted at each s^2), the profile likelihood of s^2 is the
+    within-group one, s^-(N-k) exp(-SS / 2 s^2), so flat in log s^2 the posterior is
+    s^2 ~ SS / chi2_{N-k}: its p-quantile SS / chi2_{1-p, N-k} (a textbook result, not the code's)."""
+    from demcal.study.strategies.surrogate import NOISE_QUANTILES, PROFILE_POINTS, PROFILE_RANGE, Model, \
+        profile_quantiles
+
+    rng = np.random.default_rng(5)
+    groups, runs, sd = 8, 4, 1.3
+    X = np.repeat(np.arange(groups, dtype=float) * 10.0, runs)[:, None]
+    y = np.repeat(rng.normal(30.0, 8.0, groups), runs) + rng.normal(0.0, sd, groups * runs)
+    model = Model(X, y, Options(length_scale_bounds=(0.3, 3.0)))
+    within = float(sum(np.sum((g - g.mean()) ** 2) for g in y.reshape(groups, runs)))
+    df = groups * runs - groups
+    log_multiple = np.linspace(math.log(PROFILE_RANGE[0]), math.log(PROFILE_RANGE[1]), PROFILE_POINTS)
+    got = np.array(profile_quantiles(log_multiple, model.noise_profile(np.exp(log_multiple)))) * model.noise_var
+    expected = np.array([within / stats.chi2.ppf(1.0 - p, df) for p in NOISE_QUANTILES])
+    np.testing.assert_allclose(got, expected, rtol=0.06)
+    # the REML-corrected nodes sit well above it: n / (n - tr H) = 32 / 24 on top of an unbiased s^2
+    assert model.noise_var * len(y) / model.residual_df > 1.25 * within / df
+
+
+def test_profile_quantiles_of_a_known_density():
+    """A Gaussian profile in log s^2 (mean 0.3, sd 0.5): its quantiles exp(0.3 + 0.5 z_p); a floor
+    above every grid point leaves none."""
+    from demcal.study.strategies.surrogate import profile_quantiles
+
+    grid = np.linspace(-4.0, 4.0, 401)
+    got = profile_quantiles(grid, -0.5 * ((grid - 0.3) / 0.5) ** 2, quantiles=(0.1, 0.5, 0.9))
+    np.testing.assert_allclose(got, np.exp(0.3 + 0.5 * stats.norm.ppf([0.1, 0.5, 0.9])), rtol=2e-3)
+    assert profile_quantiles(grid, -0.5 * grid**2, floor=math.exp(5.0)) == []

@@ -131,6 +131,11 @@ class Options(BaseModel):
     # (docs/study.md: 1 -> sd 2 deg accuracy 0.872 -> 0.883, sd 5 deg 0.894 -> 0.914, sd 5 deg
     # verified 0.811 -> 0.797, sd 0.25 deg median 27 -> 29 runs)
     placement_weight: float = Field(default=0.0, ge=0.0, le=4.0)
+    # the seed variance the stop rule averages over: the white noise's chi2 posterior with the REML
+    # correction n / (n - tr H) ("corrected"), or its profile marginal likelihood over the shape
+    # hyperparameters ("profile": for a model known to be quiet; docs/study.md: sd 0.25 deg median
+    # 27 -> 25 runs, sd 2 deg 0.875 / 0.858 -> 0.825 / 0.808, sd 5 deg 0.883 / 0.792 -> 0.850 / 0.758)
+    noise_posterior: Literal["corrected", "profile"] = "corrected"
 
     @model_validator(mode="after")
     def _bounds(self) -> "Options":
@@ -179,6 +184,7 @@ ONE_LOOK_SHARE = 2.0 / 3.0
 # cheapest split alone stopped at S ~ 0.75, 42 runs, 0.8 of the sets within +-1 deg)
 BALANCED_FLOOR = 0.95
 NOISE_QUANTILES = (0.1, 0.3, 0.5, 0.7, 0.9)  # the seed variance's posterior, averaged over these
+PROFILE_RANGE, PROFILE_POINTS = (0.1, 30.0), 25  # noise_posterior = "profile": the grid, x the fitted white noise
 _LEGENDRE = np.polynomial.legendre.leggauss(16)
 
 
@@ -224,6 +230,19 @@ def expected_verification_runs(offset: float, sd: float, noise_sd: float, margin
         1.0 - 2.0 * float(stats.norm.cdf(-abs(offset) / sd)))
     needed = equivalence_runs_needed(noise_sd, margin, bias=max(bias, 1e-9), alpha=alpha) if noise_sd > 0 else first
     return float(min(most, max(first, needed)))
+
+
+def profile_quantiles(log_multiple: np.ndarray, profile: np.ndarray, floor: float = 0.0,
+                      quantiles=NOISE_QUANTILES) -> list[float]:
+    """Quantiles of a variance multiple from its profile log-likelihood on a grid of log multiples:
+    p(log s^2 | y) ~ exp(profile), flat in log s^2 (the Jeffreys prior), zero below `floor`; the
+    CDF by the trapezoid rule, inverted linearly. Empty where no grid point lies above the floor."""
+    density = np.exp(profile - np.max(profile)) * (np.exp(log_multiple) >= floor)
+    if density.sum() <= 0.0:
+        return []
+    cdf = np.concatenate([[0.0], np.cumsum(0.5 * (density[1:] + density[:-1]) * np.diff(log_multiple))])
+    cdf /= cdf[-1]
+    return [math.exp(float(np.interp(p, cdf, log_multiple))) for p in quantiles]
 
 
 def main_effects(X: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -292,6 +311,25 @@ class Model:
 
         inverse_factor = solve_triangular(self.gp.L_, np.eye(len(self.y)), lower=True)
         return float(self.kernel.k2.noise_level) * float(np.sum(inverse_factor**2))
+
+    def noise_profile(self, multiples: np.ndarray) -> np.ndarray:
+        """log p(y | s^2) at s^2 = each multiple of the fitted white noise, the shape hyperparameters
+        refitted at each (from the fit's; the profile marginal likelihood of the seed variance)."""
+        from sklearn.exceptions import ConvergenceWarning
+        from sklearn.gaussian_process import GaussianProcessRegressor
+        from sklearn.gaussian_process.kernels import WhiteKernel
+
+        fitted = float(self.kernel.k2.noise_level)
+        profile = []
+        for multiple in np.asarray(multiples, dtype=float):
+            kernel = self.kernel.k1 + WhiteKernel(max(fitted * multiple, 1e-12), "fixed")
+            gp = GaussianProcessRegressor(kernel, normalize_y=True, n_restarts_optimizer=0, random_state=0)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", ConvergenceWarning)
+                warnings.simplefilter("ignore", UserWarning)
+                gp.fit(self.X, self.y)
+            profile.append(float(gp.log_marginal_likelihood_value_))
+        return np.array(profile)
 
     def with_noise(self, noise_var: float) -> "Model":
         """The same shape kernel with the white noise fixed at noise_var (deg^2)."""
@@ -695,6 +733,8 @@ class Strategy(_Strategy):
         alone: a few replicate pairs (2 degrees of freedom leave the sd uncertain by a factor of
         3) would make the rule hopeless at any noise; a handful of runs, most explained by the
         shape, leaves it appropriately unsure."""
+        if self.options.noise_posterior == "profile":
+            return self._profile_nodes(model, X, y)
         df = max(model.residual_df, float(self._replicates(X, y)[1]))
         if df < 1.0:
             return [model.noise_var]
@@ -703,6 +743,16 @@ class Strategy(_Strategy):
         # the ML seed sd had a median of 1.4 deg, the stop rule sure of sets 1-1.5 deg off)
         unbiased = model.noise_var * len(model.y) / max(model.residual_df, 1.0)
         return [unbiased * df / float(stats.chi2.ppf(1.0 - p, df)) for p in NOISE_QUANTILES]
+
+    def _profile_nodes(self, model: Model, X: np.ndarray, y: np.ndarray) -> list[float]:
+        """The same quantiles of the seed variance's posterior from its profile marginal likelihood
+        (`profile_quantiles`), on a grid of 0.1-30 x the fitted white noise, above the replicates'
+        floor. It carries the seed noise's uncertainty without the REML factor: a quiet model's sd
+        is not inflated 1.5-2x, but a GP that reads noise as shape is trusted as readily (docs/study.md)."""
+        log_multiple = np.linspace(math.log(PROFILE_RANGE[0]), math.log(PROFILE_RANGE[1]), PROFILE_POINTS)
+        floor = self._noise_floor(X, y) / max(model.noise_var, 1e-300)
+        quantiles = profile_quantiles(log_multiple, model.noise_profile(np.exp(log_multiple)), floor)
+        return [model.noise_var * q for q in quantiles] if quantiles else [model.noise_var]
 
     def _plausible_low_noise_var(self, model: Model, X: np.ndarray, y: np.ndarray) -> float:
         """The 10 % quantile of the seed variance's posterior about the learned white noise s^2:
