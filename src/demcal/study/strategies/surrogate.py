@@ -257,7 +257,7 @@ class Model:
     """A fitted GP of the angle over the coded active factors."""
 
     def __init__(self, X: np.ndarray, y: np.ndarray, options: Options, noise_floor_var: float = 0.0,
-                 kernel=None, noise_ceiling_var: float | None = None):
+                 kernel=None, noise_ceiling_var: float | None = None, refit: bool = False):
         from sklearn.exceptions import ConvergenceWarning
         from sklearn.gaussian_process import GaussianProcessRegressor
         from sklearn.gaussian_process.kernels import ConstantKernel, DotProduct, Matern, WhiteKernel
@@ -277,8 +277,8 @@ class Model:
                 shape = shape + ConstantKernel(0.1, (1e-4, 1e2)) * DotProduct(sigma_0=1.0, sigma_0_bounds="fixed")
             kernel = shape + WhiteKernel(float(np.clip(0.1, 1.5 * floor, 0.5 * ceiling)), (floor, ceiling))
             optimizer, restarts = "fmin_l_bfgs_b", options.restarts
-        else:
-            optimizer, restarts = None, 0
+        else:  # a given kernel as it is, or (refit) its free hyperparameters fitted from it
+            optimizer, restarts = ("fmin_l_bfgs_b" if refit else None), 0
         self.gp = GaussianProcessRegressor(kernel, normalize_y=True, n_restarts_optimizer=restarts, random_state=0,
                                            optimizer=optimizer)
         with warnings.catch_warnings():
@@ -315,21 +315,11 @@ class Model:
     def noise_profile(self, multiples: np.ndarray) -> np.ndarray:
         """log p(y | s^2) at s^2 = each multiple of the fitted white noise, the shape hyperparameters
         refitted at each (from the fit's; the profile marginal likelihood of the seed variance)."""
-        from sklearn.exceptions import ConvergenceWarning
-        from sklearn.gaussian_process import GaussianProcessRegressor
         from sklearn.gaussian_process.kernels import WhiteKernel
 
         fitted = float(self.kernel.k2.noise_level)
-        profile = []
-        for multiple in np.asarray(multiples, dtype=float):
-            kernel = self.kernel.k1 + WhiteKernel(max(fitted * multiple, 1e-12), "fixed")
-            gp = GaussianProcessRegressor(kernel, normalize_y=True, n_restarts_optimizer=0, random_state=0)
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", ConvergenceWarning)
-                warnings.simplefilter("ignore", UserWarning)
-                gp.fit(self.X, self.y)
-            profile.append(float(gp.log_marginal_likelihood_value_))
-        return np.array(profile)
+        return np.array([Model(self.X, self.y, None, refit=True, kernel=self.kernel.k1 + WhiteKernel(
+            max(fitted * float(m), 1e-12), "fixed")).gp.log_marginal_likelihood_value_ for m in multiples])
 
     def with_noise(self, noise_var: float) -> "Model":
         """The same shape kernel with the white noise fixed at noise_var (deg^2)."""
