@@ -134,7 +134,8 @@ class Options(BaseModel):
     # the seed variance the stop rule averages over: the white noise's chi2 posterior with the REML
     # correction n / (n - tr H) ("corrected"), or its profile marginal likelihood over the shape
     # hyperparameters ("profile": for a model known to be quiet; docs/study.md: sd 0.25 deg median
-    # 27 -> 25 runs, sd 2 deg 0.875 / 0.858 -> 0.825 / 0.808, sd 5 deg 0.883 / 0.792 -> 0.850 / 0.758)
+    # 27-29 -> 25 runs on two seed sets, sd 2 deg accuracy / verified 0.872-0.875 / 0.825-0.858 ->
+    # 0.825-0.864 / 0.808-0.811, sd 5 deg 0.883-0.894 / 0.792-0.811 -> 0.850-0.878 / 0.758-0.819)
     noise_posterior: Literal["corrected", "profile"] = "corrected"
 
     @model_validator(mode="after")
