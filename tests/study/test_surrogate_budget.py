@@ -275,8 +275,7 @@ def test_profile_noise_posterior_is_the_chi_square_posterior_of_replicate_groups
     group's mean freely, its amplitude refitted at each s^2), the profile likelihood of s^2 is the
     within-group one, s^-(N-k) exp(-SS / 2 s^2), so flat in log s^2 the posterior is
     s^2 ~ SS / chi2_{N-k}: its p-quantile SS / chi2_{1-p, N-k} (a textbook result, not the code's)."""
-    from demcal.study.strategies.surrogate import NOISE_QUANTILES, PROFILE_POINTS, PROFILE_RANGE, Model, \
-        profile_quantiles
+    from demcal.study.strategies.surrogate import NOISE_QUANTILES, PROFILE_GRID, Model, profile_quantiles
 
     rng = np.random.default_rng(5)
     groups, runs, sd = 8, 4, 1.3
@@ -285,8 +284,7 @@ def test_profile_noise_posterior_is_the_chi_square_posterior_of_replicate_groups
     model = Model(X, y, Options(length_scale_bounds=(0.3, 3.0)))
     within = float(sum(np.sum((g - g.mean()) ** 2) for g in y.reshape(groups, runs)))
     df = groups * runs - groups
-    log_multiple = np.linspace(math.log(PROFILE_RANGE[0]), math.log(PROFILE_RANGE[1]), PROFILE_POINTS)
-    got = np.array(profile_quantiles(log_multiple, model.noise_profile(np.exp(log_multiple)))) * model.noise_var
+    got = np.array(profile_quantiles(PROFILE_GRID, model.noise_profile(np.exp(PROFILE_GRID)))) * model.noise_var
     expected = np.array([within / stats.chi2.ppf(1.0 - p, df) for p in NOISE_QUANTILES])
     np.testing.assert_allclose(got, expected, rtol=0.06)
     # the REML-corrected nodes sit well above it: n / (n - tr H) = 32 / 24 on top of an unbiased s^2

@@ -185,7 +185,8 @@ ONE_LOOK_SHARE = 2.0 / 3.0
 # cheapest split alone stopped at S ~ 0.75, 42 runs, 0.8 of the sets within +-1 deg)
 BALANCED_FLOOR = 0.95
 NOISE_QUANTILES = (0.1, 0.3, 0.5, 0.7, 0.9)  # the seed variance's posterior, averaged over these
-PROFILE_RANGE, PROFILE_POINTS = (0.1, 30.0), 25  # noise_posterior = "profile": the grid, x the fitted white noise
+# noise_posterior = "profile": the grid, log multiples of the fitted white noise from 0.1 to 30
+PROFILE_GRID = np.linspace(math.log(0.1), math.log(30.0), 25)
 _LEGENDRE = np.polynomial.legendre.leggauss(16)
 
 
@@ -740,9 +741,8 @@ class Strategy(_Strategy):
         (`profile_quantiles`), on a grid of 0.1-30 x the fitted white noise, above the replicates'
         floor. It carries the seed noise's uncertainty without the REML factor: a quiet model's sd
         is not inflated 1.5-2x, but a GP that reads noise as shape is trusted as readily (docs/study.md)."""
-        log_multiple = np.linspace(math.log(PROFILE_RANGE[0]), math.log(PROFILE_RANGE[1]), PROFILE_POINTS)
         floor = self._noise_floor(X, y) / max(model.noise_var, 1e-300)
-        quantiles = profile_quantiles(log_multiple, model.noise_profile(np.exp(log_multiple)), floor)
+        quantiles = profile_quantiles(PROFILE_GRID, model.noise_profile(np.exp(PROFILE_GRID)), floor)
         return [model.noise_var * q for q in quantiles] if quantiles else [model.noise_var]
 
     def _plausible_low_noise_var(self, model: Model, X: np.ndarray, y: np.ndarray) -> float:
