@@ -7,7 +7,9 @@ polynomial and non-polynomial, with interactions), seeded Gaussian seed noise of
 machinery (`run_study`: store, seeds, verification at fresh seeds) with the inline executor and
 a batch of 2 (the 2-core machine). Per strategy and noise level it prints:
 
-- accuracy rate: the noise-free angle at the calibrated set within max(0.5, 0.4 sd) of the target;
+- accuracy rate: the noise-free angle at the calibrated set within max(0.5, 0.4 sd) of the target
+  (the set the study reports: after a failed verification the surrogate's revised one, not
+  verified); `tested_accuracy_rate` the same at the set the verification tested;
 - verification rate and false-verification rate (verified, yet the noise-free angle lies outside
   the margin), the equivalence margin set to max(0.5, 0.8 sd) deg;
 - median and maximum runs used (verification included).
@@ -184,6 +186,11 @@ def one_study(job: tuple[str, str, float, int, float | None, int, bool, dict]) -
                 "verified": verified, "false_verified": bool(verified and abs(error) > margin),
                 "verification_n": len(values), "wall_s": time.perf_counter() - started,
                 "significant": list(result.significant)})
+    # the set the verification tested: the calibrated one, unless the strategy revised it after a
+    # failed verification (then the calibrated set is the revised one, reported not verified)
+    tested = noise_free(shape, result.verification["params"]) - TARGET
+    out.update({"revised": bool(result.to_dict().get("revised")), "tested_error_deg": float(tested),
+                "tested_accurate": bool(abs(tested) <= tolerance)})
     if strategy == "paper":
         tost = equivalence_test(values, TARGET, margin)
         out["equivalence_on_paper_runs"] = bool(tost.equivalent)
@@ -206,6 +213,8 @@ def summarise(rows: list[dict], strategy: str, noise_sd: float, margin_given: fl
         "strategy": strategy, "noise_sd_deg": noise_sd, "studies": n,
         "margin_deg": margin, "accuracy_tolerance_deg": tolerance,
         "accuracy_rate": rate("accurate"), "verification_rate": rate("verified"),
+        # the accuracy of the sets the verification tested, before any revision after a failed one
+        "tested_accuracy_rate": rate("tested_accurate"), "revised": sum(bool(r.get("revised")) for r in rows),
         "false_verification_rate": rate("false_verified"),
         "false_verification_among_outside": (round(sum(r["false_verified"] for r in outside) / len(outside), 3)
                                              if outside else None),

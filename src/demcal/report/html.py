@@ -137,7 +137,9 @@ def build_report(study_dir: str | Path) -> Path:
         significant = meta.get("calibrated_factors") or (screening.get("significant", []) if screening else [])
         params = ParameterSet.from_study(materials, calibrated, significant,
                                          notes=(f"study {config.get('study', {}).get('name', '')}: calibrated against the "
-                                                f"physical repose angle {meta.get('target', {}).get('angle_deg')} deg",))
+                                                f"physical repose angle {meta.get('target', {}).get('angle_deg')} deg",)
+                                         + (("revised after its verification failed: NOT verified",)
+                                            if (meta.get("uncertainty") or {}).get("revised") else ()))
         exports = {k: _rel(v, study_dir) for k, v in write_exports(params, study_dir).items()}
         liggghts = to_liggghts(params)
 

@@ -62,8 +62,16 @@ def calibrate(
     report_path = build_report(study_dir)
     elapsed = time.perf_counter() - start
     values = ", ".join(f"{k} = {v:.4g}" for k, v in result.calibrated.items())
-    log(f"calibrated ({result.strategy}): {values}")
-    log(f"verification: {verification_line(result.verification)}; {'VERIFIED' if result.verified else 'NOT verified'}")
+    revised = bool(result.calibration and result.calibration.uncertainty.get("revised"))
+    log(f"calibrated ({result.strategy}{', revised after the verification, NOT verified' if revised else ''}): {values}")
+    log(f"verification{' of the tested set' if revised else ''}: {verification_line(result.verification)}; "
+        f"{'VERIFIED' if result.verified else 'NOT verified'}")
+    if revised:
+        u = result.calibration.uncertainty
+        tested = ", ".join(f"{k} = {v:.4g}" for k, v in u["tested_params"].items())
+        needed = u.get("verification_runs_to_decide")
+        log(f"tested set: {tested}; the revised set is predicted {u['predicted_deg']:.3f} +- {u['posterior_sd_deg']:.3f} "
+            f"deg" + (f", about {needed} fresh-seed runs at it would decide its TOST" if needed else ""))
     log(f"report {report_path}; wall time {elapsed:.1f} s")
 
 

@@ -51,6 +51,8 @@ class StudyResult:
         return {"study_dir": str(self.study_dir), "strategy": self.strategy, "calibrated": self.calibrated,
                 "significant": list(self.significant), "verification": self.verification,
                 "uncertainty": self.calibration.uncertainty if self.calibration else {},
+                # a set the strategy named after the tested one failed its verification (not verified)
+                "revised": bool(self.calibration and self.calibration.uncertainty.get("revised")),
                 "runs_used": self.calibration.runs_used + len(self.verification.get("values_deg", []))
                 if self.calibration else None}
 
@@ -85,6 +87,8 @@ class Study(StudyCore):
         verification = run_verification(self, calibration, budget=self.strategy.verification_budget(),
                                         batch=max(1, int(store.meta("surrogate_batch") or self.executor.width)),
                                         design=self.strategy.verification_design())
+        if not verification.verified:  # the tested set failed: the strategy may name a better one from every run
+            calibration = self.strategy.revise(calibration, verification) or calibration
         result = StudyResult(self.dir, cfg.strategy_name, calibration.params, calibration.calibrated,
                              verification.summary(), tuple(store.stages()), calibration, verification)
         store.set_meta("calibrated", calibration.params)

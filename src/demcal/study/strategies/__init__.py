@@ -30,7 +30,7 @@ from demcal.errors import DemcalError
 if TYPE_CHECKING:
     from demcal.study.config import StudyConfig
     from demcal.study.core import StudyCore
-    from demcal.study.records import Calibration, VerificationDesign
+    from demcal.study.records import Calibration, VerificationDesign, VerificationRecord
 
 
 class Strategy:
@@ -52,6 +52,13 @@ class Strategy:
 
     def calibrate(self) -> "Calibration":  # pragma: no cover - abstract
         raise NotImplementedError
+
+    def revise(self, calibration: "Calibration", verification: "VerificationRecord") -> "Calibration | None":
+        """After a verification that did not pass: the strategy's best set given every run, the
+        verification's included, reported as the calibrated set (not verified; the verification
+        record keeps the tested set and its verdict). None keeps the tested set (the paper's chain:
+        its optimum is Eq. 6's, whatever the verification says)."""
+        return None
 
     def verification_budget(self) -> int | None:
         """Runs the strategy's budget leaves for verification (None: no limit of its own)."""

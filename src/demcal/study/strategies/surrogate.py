@@ -70,7 +70,7 @@ from pydantic import BaseModel, ConfigDict, Field, Strict, model_validator
 from scipy import stats
 
 from demcal.errors import DemcalError
-from demcal.study.records import Calibration, DesignPoint, PointResult, VerificationDesign
+from demcal.study.records import Calibration, DesignPoint, PointResult, VerificationDesign, VerificationRecord
 from demcal.study.screening import run_screening
 from demcal.study.stages import Decision
 from demcal.study.strategies import Strategy as _Strategy
@@ -624,11 +624,75 @@ class Strategy(_Strategy):
             + (", ".join(f"{n} {lo:.4g}..{hi:.4g}" for n, (lo, hi) in contour["ranges"].items())
                if contour["ranges"] else "no setting is predicted within the margin"))))
         core.log(f"surrogate: {stop_reason}")
-        self._save(sequence, iterations, decisions, {
-            "params": calibrated, "active": active, "fixed": fixed, **uncertainty,
-            "model": self._model_summary(model), "grids": self._grids(model, best["x"], target)}, status="done")
+        summary = {"params": calibrated, "active": active, "fixed": fixed, **uncertainty,
+                   "model": self._model_summary(model), "grids": self._grids(model, best["x"], target)}
+        self._save(sequence, iterations, decisions, summary, status="done")
+        # what `revise` needs if the verification fails: the runs, where the candidate was sought, how
+        self._searched = {"X": X, "y": y, "sought": sought, "candidates": candidates, "margin": margin,
+                          "prior": prior, "refine": path is None, "sequence": sequence,
+                          "iterations": iterations, "decisions": decisions, "summary": summary}
         return Calibration(params=calibrated, calibrated=tuple(active), predicted_deg=best["mean"],
                            uncertainty=uncertainty, runs_used=self._used, decisions=tuple(decisions))
+
+    def revise(self, calibration: Calibration, verification: VerificationRecord) -> Calibration | None:
+        """The verification's runs at the tested set (fresh seeds) join the model, and the candidate
+        is chosen again as the search chose it. A failed verification measured the tested set's
+        angle better than any run before it (its n runs give the mean to seed sd / sqrt(n)), so the
+        model that has seen them knows how far off that set is and which way to move. The revised
+        set is reported as the calibrated one, not verified (the verification's verdict stays the
+        tested set's); None where the model still picks the tested set."""
+        from threadpoolctl import threadpool_limits
+
+        from demcal.doe import equivalence_runs_needed
+        from demcal.doe.verify import NEVER_ENOUGH_RUNS
+
+        searched, target, names = self._searched, self.core.target, self.names
+        margin, verification_margin = searched["margin"], self.cfg.margin_deg
+        tested = self._coded(verification.params, names)
+        values = np.asarray(verification.values_deg, dtype=float)
+        X = np.vstack([searched["X"], np.repeat(tested[None, :], len(values), axis=0)])
+        y = np.append(searched["y"], values)
+        with threadpool_limits(limits=1):
+            model = self._fit(X, y)
+            best = self._candidate(model, searched["sought"], target, margin, searched["prior"],
+                                   refine=searched["refine"])
+            at_tested = model.posterior(tested[None, :])
+            contour = self._contour_ranges(model, searched["candidates"], target, margin)
+        if np.allclose(best["x"], tested, atol=1e-6):
+            return None
+        noise_sd = math.sqrt(model.noise_var)
+        p_tested = float(within(at_tested, target, margin)[0])
+        needed = equivalence_runs_needed(noise_sd, verification_margin, bias=best["mean"] - target,
+                                         alpha=self.cfg.verification.alpha)
+        revised = {**self.fixed, **self._actual(best["x"])}
+        revised = {n: revised[n] for n in names}
+        reason = (
+            f"the verification's {len(values)} runs at fresh seeds average {values.mean():.3f} deg at the tested set, "
+            f"which is not verified. With them the model puts the tested set at {float(at_tested.mean[0]):.3f} +- "
+            f"{float(at_tested.sd[0]):.3f} deg (P within +-{margin:g} deg of {target:g} deg: {p_tested:.3f}) and the "
+            "setting " + ", ".join(f"{n} {v:.4g}" for n, v in self._actual(best["x"]).items())
+            + f" at {best['mean']:.3f} +- {best['sd']:.3f} deg (P {best['probability']:.3f}, seed sd {noise_sd:.3g} deg): "
+            "that is the calibrated set reported, NOT verified -- "
+            + (f"a TOST within +-{verification_margin:g} deg needs about {needed} fresh-seed runs at it (80 % power)"
+               if needed < NEVER_ENOUGH_RUNS else
+               f"the model does not expect it within +-{verification_margin:g} deg either")
+            + "; the verification's verdict stays the tested set's")
+        decision = Decision("revised set", self._actual(best["x"]), reason)
+        self.core.log(f"surrogate: {reason}")
+        uncertainty = {**calibration.uncertainty, "seed_sd_deg": noise_sd, "posterior_sd_deg": best["sd"],
+                       "predicted_deg": best["mean"], "probability": best["probability"],
+                       "contour_ranges": contour["ranges"], "contour_fraction": contour["fraction"],
+                       "revised": True, "tested_params": dict(verification.params),
+                       "tested_predicted_deg": float(at_tested.mean[0]),
+                       "tested_posterior_sd_deg": float(at_tested.sd[0]), "tested_probability": p_tested,
+                       "verification_runs_to_decide": needed if needed < NEVER_ENOUGH_RUNS else None}
+        decisions = [*searched["decisions"], decision]
+        self._save(searched["sequence"], searched["iterations"], decisions, {
+            **searched["summary"], **uncertainty, "params": revised, "model": self._model_summary(model),
+            "grids": self._grids(model, best["x"], target)}, status="done")
+        return Calibration(params=revised, calibrated=calibration.calibrated, predicted_deg=best["mean"],
+                           uncertainty=uncertainty, runs_used=calibration.runs_used,
+                           decisions=(*calibration.decisions, decision))
 
     # --- data -------------------------------------------------------------------------------------
 
