@@ -12,7 +12,7 @@ import pytest
 
 from demcal.study.runners import planted_response
 from demcal.study.store import StudyStore
-from study_helpers import PLANTED, study_dict
+from study_helpers import PLANTED, run_demcal, study_dict, write_toml
 
 # the planted noisy surface of test_surrogate.py at seed sd 1.5, and a margin of 0.6 deg that no
 # TOST of the runs the budget leaves can pass at that sd (it needs the mean within
@@ -108,3 +108,12 @@ def test_a_verified_set_is_never_revised(tmp_path):
     result = run_study(parse_study_config(data), tmp_path / "s", inline=True)
     assert result.verified and not result.to_dict()["revised"]
     assert result.calibrated == result.verification["params"]
+
+
+def test_demcal_calibrate_prints_the_revised_and_the_tested_set(failed_studies, tmp_path, capsys):
+    seed, directory, result = next((s, d, r) for s, d, r in failed_studies if r.to_dict()["revised"])
+    path = write_toml(failing_study(seed), tmp_path / "revise.toml")
+    code, out, err = run_demcal(capsys, "calibrate", str(path), "--dir", str(directory), "--quiet")
+    assert code == 0, err
+    assert "revised after the verification, NOT verified" in out and "tested set: " in out
+    assert "verification of the tested set: " in out and "NOT verified" in out

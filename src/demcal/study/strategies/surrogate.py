@@ -52,6 +52,9 @@
    the placement margin (default half the verification margin).
 5. The calibrated set with its uncertainty: the seed sd (white noise), the posterior sd of the
    angle there, and each factor's range along the target contour inside the box.
+6. After a verification that fails (`revise`): its runs join the model as replicates of the tested
+   set, the candidate is chosen again, and a setting the model now prefers is the calibrated set
+   reported -- NOT verified, the verdict kept the tested set's (decision "revised set").
 
 Deterministic given the stored runs: the same runs give the same fits (fixed random_state,
 fixed Sobol candidates) and the same next batch; a resumed study takes any batch it had
