@@ -630,7 +630,8 @@ class Strategy(_Strategy):
         summary = {"params": calibrated, "active": active, "fixed": fixed, **uncertainty,
                    "model": self._model_summary(model), "grids": self._grids(model, best["x"], target)}
         self._save(sequence, iterations, decisions, summary, status="done")
-        # what `revise` needs if the verification fails: the runs, where the candidate was sought, how
+        # what `revise` needs if the verification fails: the runs, and the settings, margin and
+        # prior the candidate was sought with
         self._searched = {"X": X, "y": y, "sought": sought, "candidates": candidates, "margin": margin,
                           "prior": prior, "refine": path is None, "sequence": sequence,
                           "iterations": iterations, "decisions": decisions, "summary": summary}
@@ -659,10 +660,11 @@ class Strategy(_Strategy):
             model = self._fit(X, y)
             best = self._candidate(model, searched["sought"], target, margin, searched["prior"],
                                    refine=searched["refine"])
-            at_tested = model.posterior(tested[None, :])
-            contour = self._contour_ranges(model, searched["candidates"], target, margin)
         if np.allclose(best["x"], tested, atol=1e-6):
             return None
+        with threadpool_limits(limits=1):
+            at_tested = model.posterior(tested[None, :])
+            contour = self._contour_ranges(model, searched["candidates"], target, margin)
         noise_sd = math.sqrt(model.noise_var)
         p_tested = float(within(at_tested, target, margin)[0])
         needed = equivalence_runs_needed(noise_sd, verification_margin, bias=best["mean"] - target,
