@@ -42,8 +42,9 @@
    points ("kriging believer").
 4. Stop, on the chance that the study ends placed AND verified: S = P(|f - target| < m and a
    TOST of the runs left passes), f ~ N(mu, s^2) at the candidate (`success_probability`), the
-   seed sd averaged over its posterior (the white noise with its residual degrees of freedom
-   n - tr(H)). "reached": S >= probability (0.95); "balanced": no number of further search runs
+   seed sd averaged over its posterior (by default its profile marginal likelihood over the shape
+   hyperparameters, above the replicates' floor; `noise_posterior = "corrected"`: the white noise,
+   REML-corrected, with its residual degrees of freedom n - tr(H)). "reached": S >= probability (0.95); "balanced": no number of further search runs
    (each one a run the verification loses) is expected to raise S -- the budget is split between
    search and verification by the measured seed sd, not by a fixed share (with placement_weight w
    the runs are weighed as N / (S P^w), P = P(|f - T| < m): more search, less verification); "budget": the runs
@@ -134,12 +135,13 @@ class Options(BaseModel):
     # (docs/study.md: 1 -> sd 2 deg accuracy 0.872 -> 0.883, sd 5 deg 0.894 -> 0.914, sd 5 deg
     # verified 0.811 -> 0.797, sd 0.25 deg median 27 -> 29 runs)
     placement_weight: float = Field(default=0.0, ge=0.0, le=4.0)
-    # the seed variance the stop rule averages over: the white noise's chi2 posterior with the REML
-    # correction n / (n - tr H) ("corrected"), or its profile marginal likelihood over the shape
-    # hyperparameters ("profile": for a model known to be quiet; docs/study.md: sd 0.25 deg median
-    # 27-29 -> 25 runs on two seed sets, sd 2 deg accuracy / verified 0.872-0.875 / 0.825-0.858 ->
-    # 0.825-0.864 / 0.808-0.811, sd 5 deg 0.883-0.894 / 0.792-0.811 -> 0.850-0.878 / 0.758-0.819)
-    noise_posterior: Literal["corrected", "profile"] = "corrected"
+    # the seed variance the stop rule averages over: its profile marginal likelihood over the shape
+    # hyperparameters ("profile", the default since the eleventh session), or the white noise's chi2
+    # posterior with the REML correction n / (n - tr H) ("corrected", the default before).
+    # docs/study.md, with the revised set after a failed verification, 480 studies a noise level:
+    # sd 0.25 deg median 25 runs (corrected 27-29); sd 2 deg accuracy / verified 0.931 / 0.810
+    # (0.927 / 0.833); sd 5 deg 0.910 / 0.804 (0.921 / 0.806)
+    noise_posterior: Literal["corrected", "profile"] = "profile"
 
     @model_validator(mode="after")
     def _bounds(self) -> "Options":
