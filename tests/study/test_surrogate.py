@@ -105,7 +105,10 @@ def test_batch_fill_replicates_a_candidate_already_run(tmp_path):
     from demcal.study.config import parse_study_config
     from demcal.study.study import run_study
 
-    data = surrogate_study(strategy={"name": "surrogate", "max_runs": 40, "batch": 2, "batch_fill": "replicates"})
+    # the REML-corrected noise nodes keep this study searching until its candidate returns to a
+    # setting already run (with the default profile nodes it stops before any batch does)
+    data = surrogate_study(strategy={"name": "surrogate", "max_runs": 40, "batch": 2, "batch_fill": "replicates",
+                                     "noise_posterior": "corrected"})
     result = run_study(parse_study_config(data), tmp_path / "study", inline=True)
     assert abs(noise_free(result.calibrated) - 32.62) < MARGIN  # still calibrates
     with StudyStore(tmp_path / "study") as store:

@@ -105,6 +105,9 @@ class _FixedModel:
 def _strategy(max_runs: int = 60, verification_max_runs=None, **options) -> Strategy:
     verification = SimpleNamespace(alpha=ALPHA, runs=5, max_runs=verification_max_runs, looks=4)
     cfg = SimpleNamespace(verification=verification, verification_test="equivalence")
+    # the stand-in model has no likelihood to profile: its seed variance's posterior is the chi2 of
+    # its residual degrees of freedom (noise_posterior = "corrected", with n = df no correction)
+    options.setdefault("noise_posterior", "corrected")
     strategy = Strategy(SimpleNamespace(cfg=cfg), Options(max_runs=max_runs, batch=2, **options))
     return strategy
 
