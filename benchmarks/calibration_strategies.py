@@ -189,7 +189,7 @@ def one_study(job: tuple[str, str, float, int, float | None, int, bool, dict]) -
     # the set the verification tested: the calibrated one, unless the strategy revised it after a
     # failed verification (then the calibrated set is the revised one, reported not verified)
     tested = noise_free(shape, result.verification["params"]) - TARGET
-    out.update({"revised": bool(result.to_dict().get("revised")), "tested_error_deg": float(tested),
+    out.update({"revised": result.revised, "tested_error_deg": float(tested),
                 "tested_accurate": bool(abs(tested) <= tolerance)})
     if strategy == "paper":
         tost = equivalence_test(values, TARGET, margin)

@@ -62,7 +62,7 @@ def calibrate(
     report_path = build_report(study_dir)
     elapsed = time.perf_counter() - start
     values = ", ".join(f"{k} = {v:.4g}" for k, v in result.calibrated.items())
-    revised = bool(result.calibration and result.calibration.uncertainty.get("revised"))
+    revised = result.revised
     log(f"calibrated ({result.strategy}{', revised after the verification, NOT verified' if revised else ''}): {values}")
     log(f"verification{' of the tested set' if revised else ''}: {verification_line(result.verification)}; "
         f"{'VERIFIED' if result.verified else 'NOT verified'}")

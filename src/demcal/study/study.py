@@ -47,12 +47,17 @@ class StudyResult:
     def verified(self) -> bool:
         return bool(self.verification.get("verified"))
 
+    @property
+    def revised(self) -> bool:
+        """The calibrated set is one the strategy named after the tested set failed its
+        verification (not verified)."""
+        return bool(self.calibration and self.calibration.uncertainty.get("revised"))
+
     def to_dict(self) -> dict[str, Any]:
         return {"study_dir": str(self.study_dir), "strategy": self.strategy, "calibrated": self.calibrated,
                 "significant": list(self.significant), "verification": self.verification,
                 "uncertainty": self.calibration.uncertainty if self.calibration else {},
-                # a set the strategy named after the tested one failed its verification (not verified)
-                "revised": bool(self.calibration and self.calibration.uncertainty.get("revised")),
+                "revised": self.revised,
                 "runs_used": self.calibration.runs_used + len(self.verification.get("values_deg", []))
                 if self.calibration else None}
 
