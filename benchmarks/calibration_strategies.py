@@ -198,7 +198,9 @@ def one_study(job: tuple[str, str, float, int, float | None, int, bool, dict]) -
     else:
         u = result.calibration.uncertainty
         out.update({"stop": u.get("stop"), "seed_sd_estimate_deg": u.get("seed_sd_deg"),
-                    "posterior_sd_deg": u.get("posterior_sd_deg")})
+                    "posterior_sd_deg": u.get("posterior_sd_deg"),
+                    # the verification's noise check sent its first runs back to the search
+                    "searched_again": any(d.what == "search again" for d in result.calibration.decisions)})
     return out
 
 
@@ -215,6 +217,7 @@ def summarise(rows: list[dict], strategy: str, noise_sd: float, margin_given: fl
         "accuracy_rate": rate("accurate"), "verification_rate": rate("verified"),
         # the accuracy of the sets the verification tested, before any revision after a failed one
         "tested_accuracy_rate": rate("tested_accurate"), "revised": sum(bool(r.get("revised")) for r in rows),
+        "searched_again": sum(bool(r.get("searched_again")) for r in rows),
         "false_verification_rate": rate("false_verified"),
         "false_verification_among_outside": (round(sum(r["false_verified"] for r in outside) / len(outside), 3)
                                              if outside else None),

@@ -262,6 +262,8 @@ BAD_OPTIONS = {
                          "greater than or equal to 0"),
     "noise posterior": ({"strategy": {"name": "surrogate", "noise_posterior": "reml"}}, "strategy.noise_posterior",
                         "'corrected' or 'profile'"),
+    "noise check": ({"strategy": {"name": "surrogate", "noise_check": 0.7}}, "strategy.noise_check",
+                    "less than 0.5"),
 }
 
 

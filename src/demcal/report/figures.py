@@ -128,7 +128,8 @@ def verification_chart(values: list[float], target: float, mean: float, path: Pa
     return path
 
 
-KIND_COLOURS = {"candidate": "#1f4e79", "replicate": "#c55a11", "variance": "#2e7d32", "probe": "#7b1fa2"}
+KIND_COLOURS = {"candidate": "#1f4e79", "replicate": "#c55a11", "variance": "#2e7d32", "probe": "#7b1fa2",
+                "noise check": "#b8860b"}
 
 
 def sequence_chart(initial: list[float], sequence: list[dict[str, Any]], iterations: list[dict[str, Any]],

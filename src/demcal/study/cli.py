@@ -66,6 +66,11 @@ def calibrate(
     log(f"calibrated ({result.strategy}{', revised after the verification, NOT verified' if revised else ''}): {values}")
     log(f"verification{' of the tested set' if revised else ''}: {verification_line(result.verification)}; "
         f"{'VERIFIED' if result.verified else 'NOT verified'}")
+    again = next((d for d in result.calibration.decisions if d.what == "search again"), None) \
+        if result.calibration else None
+    if again is not None:
+        log(f"noise check: the first {again.value} verification runs spread more than the search had measured; "
+            "they went back to the search, and the set above was verified at fresh seeds after them")
     if revised:
         u = result.calibration.uncertainty
         tested = ", ".join(f"{k} = {v:.4g}" for k, v in u["tested_params"].items())

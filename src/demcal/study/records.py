@@ -92,13 +92,28 @@ class ScreeningRecord:
 
 
 @dataclass(frozen=True)
+class NoiseCheck:
+    """A check of the seed noise the strategy measured, on the verification's first `runs` runs:
+    where their variance is too large for it (posterior predictive p < `level`: the mean over the
+    strategy's seed-sd nodes of P(chi2_{n-1} >= (n - 1) s^2 / sd^2)), the verification stops there,
+    untested, and the strategy searches again with those runs (`Strategy.search_again`)."""
+
+    runs: int
+    noise_sd_deg: tuple[float, ...]  # the seed sds the strategy's stop rule averaged over
+    level: float
+    reason: str
+
+
+@dataclass(frozen=True)
 class VerificationDesign:
     """How a strategy asks the sequential verification to be run, fixed before its first run from
-    what the strategy measured: the runs at the first look and the most looks (1: a single TOST)."""
+    what the strategy measured: the runs at the first look and the most looks (1: a single TOST),
+    and optionally a check of its seed noise on the first runs (NoiseCheck)."""
 
     first: int
     looks: int
     reason: str
+    check: NoiseCheck | None = None
 
 
 @dataclass(frozen=True)
@@ -126,11 +141,15 @@ class VerificationRecord:
     verified: bool
     points: tuple[PointResult, ...]
     decisions: tuple[Decision, ...]
+    # the noise check stopped it after its first runs, untested: the strategy searches again
+    returned: bool = False
+    noise_check: dict[str, Any] | None = None  # the check's figures (n, sd, p, level), when one ran
 
     def summary(self) -> dict[str, Any]:
         """The verification summary of result.json and StudyResult.verification."""
         return {"params": self.params, "values_deg": list(self.values_deg), "test": self.t_test,
                 "equivalence": self.equivalence, "decided_by": self.test, "margin_deg": self.margin_deg,
-                "verified": self.verified, "n": len(self.values_deg)}
+                "verified": self.verified, "n": len(self.values_deg),
+                **({"noise_check": self.noise_check} if self.noise_check is not None else {})}
 
 

@@ -89,9 +89,15 @@ class Study(StudyCore):
         store.set_meta("status", "running")
 
         calibration = self.strategy.calibrate()
-        verification = run_verification(self, calibration, budget=self.strategy.verification_budget(),
-                                        batch=max(1, int(store.meta("surrogate_batch") or self.executor.width)),
+        batch = max(1, int(store.meta("surrogate_batch") or self.executor.width))
+        verification = run_verification(self, calibration, budget=self.strategy.verification_budget(), batch=batch,
                                         design=self.strategy.verification_design())
+        if verification.returned:  # its first runs showed more seed noise than the search measured: search again
+            calibration = self.strategy.search_again(verification)
+            verification = run_verification(self, calibration, budget=self.strategy.verification_budget(),
+                                            batch=batch, design=self.strategy.verification_design(),
+                                            first_point=len(verification.points) + 1,
+                                            earlier=verification.decisions[-1:])
         if not verification.verified:  # the tested set failed: the strategy may name a better one from every run
             calibration = self.strategy.revise(calibration, verification) or calibration
         result = StudyResult(self.dir, cfg.strategy_name, calibration.params, calibration.calibrated,

@@ -11,26 +11,37 @@ seed noise may plan the first look's size and the number of looks before the fir
 (`Strategy.verification_design`). Every look tests at the same
 nominal level alpha' < alpha that spends alpha over the planned looks (Pocock's boundary,
 `demcal.doe.sequential`), so a set on the margin edge passes with chance alpha, not once per look.
+
+A strategy's design may also ask for a check of the seed noise it measured (`NoiseCheck`) on the
+first runs: where their spread is too large for it, the verification stops there untested
+(`VerificationRecord.returned`) and the study hands those runs back to the strategy, which searches
+again (`Strategy.search_again`) and is verified once more at seeds after them. No test is made at
+the check, so a set on the margin edge passes with chance at most alpha (1 + P(return)) <= 2 alpha.
 """
 
 from __future__ import annotations
 
 import warnings
+from collections.abc import Sequence
+
+from scipy import stats
 
 from demcal.study.core import StudyCore, StudyStopped
-from demcal.study.records import Calibration, DesignPoint, VerificationDesign, VerificationRecord, jsonable
+from demcal.study.records import (Calibration, DesignPoint, NoiseCheck, VerificationDesign, VerificationRecord,
+                                  jsonable)
 from demcal.study.stages import Decision
 
 STAGE = "verification"
 
 
-def fresh_seeds(core: StudyCore, n: int) -> dict[tuple[int, int], int]:
-    """Seeds of verification points 1..n: derived from the study seed as every other run's, and
-    checked against every seed another stage used (a collision takes the next derivation)."""
+def fresh_seeds(core: StudyCore, n: int, first_point: int = 1) -> dict[tuple[int, int], int]:
+    """Seeds of verification points first_point..first_point + n - 1: derived from the study seed as
+    every other run's, and checked against every seed another stage used and an earlier
+    verification's (its points before first_point; a collision takes the next derivation)."""
     used = core.seeds_used(except_stage=STAGE)
     seeds: dict[tuple[int, int], int] = {}
-    taken: set[int] = set()
-    for point in range(1, n + 1):
+    taken: set[int] = {r.seed for r in core.stored_runs(STAGE) if r.point < first_point}
+    for point in range(first_point, first_point + n):
         attempt = 0
         seed = core.seed(STAGE, point, 0)
         while seed in used or seed in taken:
@@ -41,8 +52,21 @@ def fresh_seeds(core: StudyCore, n: int) -> dict[tuple[int, int], int]:
     return seeds
 
 
+def noise_check_figures(values: Sequence[float], check: NoiseCheck) -> dict:
+    """The check's posterior predictive p: the mean over the strategy's seed-sd nodes of
+    P(chi2_{n-1} >= (n - 1) s^2 / sd^2), s the sd of the n runs (their variance's sampling
+    distribution at each node)."""
+    n = len(values)
+    mean = sum(values) / n
+    var = sum((v - mean) ** 2 for v in values) / (n - 1)
+    p = sum(float(stats.chi2.sf((n - 1) * var / sd**2, n - 1)) for sd in check.noise_sd_deg) / len(check.noise_sd_deg)
+    return {"n": n, "sd_deg": var**0.5, "mean_deg": mean, "p": p, "level": check.level,
+            "strategy_sd_deg": list(check.noise_sd_deg), "returned": p < check.level}
+
+
 def run_verification(core: StudyCore, calibration: Calibration, *, budget: int | None = None,
-                     batch: int = 1, design: VerificationDesign | None = None) -> VerificationRecord:
+                     batch: int = 1, design: VerificationDesign | None = None, first_point: int = 1,
+                     earlier: Sequence[Decision] = ()) -> VerificationRecord:
     from demcal.doe import (VerificationWarning, equivalence_runs_needed, equivalence_test, relative_error_percent,
                             verify_against_target)
     from demcal.doe.sequential import SequentialPlan
@@ -57,7 +81,8 @@ def run_verification(core: StudyCore, calibration: Calibration, *, budget: int |
     most = cfg.verification_max_runs if test == "equivalence" else first
     if test == "equivalence" and cfg.verification.max_runs is None and budget is not None:
         most = max(first, budget)  # no limit of its own: whatever the strategy's budget leaves
-    decisions: list[Decision] = [Decision("equivalence margin", margin, f"+-{margin:g} deg: {cfg.margin_source()}")]
+    decisions: list[Decision] = [*earlier,
+                                 Decision("equivalence margin", margin, f"+-{margin:g} deg: {cfg.margin_source()}")]
     n_looks = cfg.verification.looks if test == "equivalence" else 1
     every_run_left = False  # the strategy asked for one look at every run the verification may take
     if test == "equivalence" and design is not None:
@@ -84,11 +109,33 @@ def run_verification(core: StudyCore, calibration: Calibration, *, budget: int |
             f"at most {plan.looks} looks (planned at {', '.join(map(str, plan.sizes))} runs), each TOST at the nominal "
             f"level {nominal:.4g} so that the chance any look passes a set on the margin edge is {alpha:g} (Pocock)")))
     params = calibration.params
+    check = design.check if test == "equivalence" and design is not None else None
+    if check is not None:  # the seed noise the strategy measured, checked on the first runs before any look
+        k = int(min(max(2, check.runs), first))
+        seeds = fresh_seeds(core, k, first_point)
+        results = core.evaluate(STAGE, [DesignPoint(first_point + i, params, 1) for i in range(k)], seeds=seeds)
+        values = [r.angles[0] for r in results if r.finished]
+        figures = noise_check_figures(values, check) if len(values) >= 2 else None
+        if figures is not None and figures["returned"]:
+            reason = (f"the first {len(values)} verification runs spread with sd {figures['sd_deg']:.3g} deg (mean "
+                      f"{figures['mean_deg']:.3f} deg): too wide for the seed sd the search measured ("
+                      + ", ".join(f"{v:.3g}" for v in check.noise_sd_deg) + f" deg; posterior predictive p = "
+                      f"{figures['p']:.3g} < {check.level:g}). {check.reason}; untested, they go back to the "
+                      "search as replicates of this set, and its next set is verified at seeds after them")
+            core.log(f"verification: {reason}")
+            return VerificationRecord(params=dict(params), values_deg=tuple(values), test=test, t_test={},
+                                      equivalence={}, margin_deg=margin, verified=False, points=tuple(results),
+                                      decisions=(*decisions, Decision("noise check", "returned", reason)),
+                                      returned=True, noise_check=jsonable(figures))
+        if figures is not None:
+            decisions.append(Decision("noise check", "passed", (
+                f"the first {len(values)} verification runs spread with sd {figures['sd_deg']:.3g} deg, as the search "
+                f"measured (posterior predictive p = {figures['p']:.3g} >= {check.level:g})")))
     n = first
     looks: list[dict] = []
     while True:
-        seeds = fresh_seeds(core, n)
-        points = [DesignPoint(i + 1, params, 1) for i in range(n)]
+        seeds = fresh_seeds(core, n, first_point)
+        points = [DesignPoint(first_point + i, params, 1) for i in range(n)]
         results = core.evaluate(STAGE, points, seeds=seeds)
         values = [r.angles[0] for r in results if r.finished]
         if len(values) < 2:
@@ -159,7 +206,8 @@ def run_verification(core: StudyCore, calibration: Calibration, *, budget: int |
             for r in results]
     record = VerificationRecord(params=dict(params), values_deg=tuple(values), test=test, t_test=t_dict,
                                 equivalence=jsonable(tost.to_dict()), margin_deg=margin, verified=verified,
-                                points=tuple(results), decisions=tuple(decisions))
+                                points=tuple(results), decisions=tuple(decisions),
+                                noise_check=figures if check is not None and figures is not None else None)
     core.save_stage(STAGE, {**record.summary(), "target_deg": target, "runs": rows, "looks": looks,
                             "t_test_reason": t_reason, "equivalence_reason": e_reason}, decisions)
     return record

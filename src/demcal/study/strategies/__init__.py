@@ -60,6 +60,12 @@ class Strategy:
         its optimum is Eq. 6's, whatever the verification says)."""
         return None
 
+    def search_again(self, verification: "VerificationRecord") -> "Calibration":
+        """After a verification stopped at its noise check (`VerificationDesign.check`, asked for
+        only by a strategy that defines this): the calibrated set found again with the check's runs
+        (fresh seeds at the tested set) among the strategy's own."""
+        raise NotImplementedError(f"strategy '{self.name}' asks for no noise check")
+
     def verification_budget(self) -> int | None:
         """Runs the strategy's budget leaves for verification (None: no limit of its own)."""
         return None

@@ -66,7 +66,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Annotated, Any, Literal
 
 import numpy as np
@@ -74,7 +74,8 @@ from pydantic import BaseModel, ConfigDict, Field, Strict, model_validator
 from scipy import stats
 
 from demcal.errors import DemcalError
-from demcal.study.records import Calibration, DesignPoint, PointResult, VerificationDesign, VerificationRecord
+from demcal.study.records import (Calibration, DesignPoint, NoiseCheck, PointResult, VerificationDesign,
+                                  VerificationRecord)
 from demcal.study.screening import run_screening
 from demcal.study.stages import Decision
 from demcal.study.strategies import Strategy as _Strategy
@@ -142,6 +143,12 @@ class Options(BaseModel):
     # sd 0.25 deg median 25 runs (corrected 27-29); sd 2 deg accuracy / verified 0.931 / 0.810
     # (0.927 / 0.833); sd 5 deg 0.910 / 0.804 (0.921 / 0.806)
     noise_posterior: Literal["corrected", "profile"] = "profile"
+    # the verification's first runs check the seed noise the search measured: where their spread is
+    # too wide for it (posterior predictive p below this level), they go back to the search as
+    # replicates of the tested set, untested, and the next set is verified at seeds after them
+    # (once a study; 0: never). A GP that reads seed noise as shape stops early and sure of a set
+    # that is off, and would spend the rest of the budget on a verification that fails
+    noise_check: float = Field(default=0.05, ge=0.0, lt=0.5)
 
     @model_validator(mode="after")
     def _bounds(self) -> "Options":
@@ -370,6 +377,7 @@ class Strategy(_Strategy):
         super().__init__(core, options)
         self._used = 0
         self._design: VerificationDesign | None = None
+        self._checks: list[dict[str, Any]] = []  # verifications stopped at their noise check, in order
 
     # --- config checks (before any run) ---------------------------------------------------------
 
@@ -410,6 +418,18 @@ class Strategy(_Strategy):
 
     def verification_budget(self) -> int | None:
         return max(0, self.options.max_runs - self._used)
+
+    def search_again(self, verification: VerificationRecord) -> Calibration:
+        """The search replayed from its stored runs to the stop it made, where the noise check's
+        runs (fresh seeds at the tested set) join the model as its replicates; the search goes on
+        from there with the seed noise they measured, and stops again (no second check)."""
+        figures = verification.noise_check or {}
+        self._checks.append({"params": dict(verification.params), "values": list(verification.values_deg),
+                             "points": [p.point for p in verification.points],
+                             "seeds": [r.seed for p in verification.points for r in p.runs],
+                             "reason": verification.decisions[-1].reason, "p": figures.get("p"),
+                             "sd_deg": figures.get("sd_deg")})
+        return self.calibrate()
 
     def verification_design(self) -> VerificationDesign | None:
         """Planned at the end of the search: the first look at the verification floor (what a TOST
@@ -498,7 +518,11 @@ class Strategy(_Strategy):
             ("set in the config (strategy.batch)" if opt.batch else f"the executor runs {batch} at once")
             + "; kept for the whole study (stored), so a resumed study plans the same batches")))
         stop_reason, stop_kind = "", ""
+        pending = list(self._checks)  # (replayed) a verification stopped at its noise check, at this stop
         while True:
+            if stop_kind:  # the stop the noise check's runs return to: they join as replicates of its set
+                X, y = self._take_check(pending.pop(0), X, y, best, sequence, iterations, decisions, stop_reason)
+                stop_kind = stop_reason = ""
             model = self._fit(X, y)
             on_slice = len(y) - initial_count
             measured = self._replicates(X, y)[1] >= MIN_REPLICATE_DF or opt.batch == 1 and on_slice >= 2 * MIN_SEQUENTIAL
@@ -561,6 +585,8 @@ class Strategy(_Strategy):
                                f"{outlook['runs']} runs left) = {outlook['now']:.3f} >= {opt.probability} at the "
                                f"candidate (predicted {best['mean']:.3f} +- {best['sd']:.3f} deg, P within the "
                                f"placement margin {best['probability']:.3f}) after {self._used} runs")
+                if pending:
+                    continue
                 break
             # only once the seed noise is measured: an early model that explains noise as shape
             # can put the whole box on one side of the target by mistake
@@ -580,6 +606,8 @@ class Strategy(_Strategy):
                                f"calibration costs about {outlook['cost_now']:.0f} runs (runs so far + the "
                                f"verification's ~{outlook['expected_verification_runs']:.0f}, over that chance) now, "
                                f"{later}; after {self._used} runs")
+                if pending:
+                    continue
                 break
             if not ready:
                 # the floor rests on the measured seed sd: before replicates measure it, a GP of a
@@ -612,7 +640,8 @@ class Strategy(_Strategy):
             core.log(f"surrogate: batch {len(iterations)} ({len(points)} runs, {self._used} used): candidate "
                      f"{best['mean']:.3f} +- {best['sd']:.3f} deg, P = {best['probability']:.3f}, seed sd {noise_sd:.3g}")
         # (a target out of the box's reach keeps the default looks: their first can end a hopeless verification)
-        self._design = self._verification_design(outlook, left) if measured and stop_kind != "unreachable" else None
+        self._design = self._verification_design(outlook, left, stop_kind, batch) \
+            if measured and stop_kind != "unreachable" else None
         calibrated = {**fixed, **self._actual(best["x"])}
         calibrated = {n: calibrated[n] for n in names}
         contour = self._contour_ranges(model, candidates, target, margin)
@@ -700,6 +729,26 @@ class Strategy(_Strategy):
         return Calibration(params=revised, calibrated=calibration.calibrated, predicted_deg=best["mean"],
                            uncertainty=uncertainty, runs_used=calibration.runs_used,
                            decisions=(*calibration.decisions, decision))
+
+    def _take_check(self, check: dict[str, Any], X: np.ndarray, y: np.ndarray, best: dict[str, Any],
+                    sequence: list, iterations: list, decisions: list, stop_reason: str) -> tuple[np.ndarray, np.ndarray]:
+        """A verification's noise-check runs (fresh seeds at the set the search had stopped at) join
+        the runs as its replicates, counted in the budget; the search goes on from that stop."""
+        names, active = self.names, self.active
+        coded = self._coded(check["params"], names)
+        values = np.asarray(check["values"], dtype=float)
+        points = check["points"]
+        sequence.append({"point": f"V{points[0]}-{points[-1]}", "batch": len(iterations),
+                         "params": {n: check["params"][n] for n in active},
+                         "coded": {n: float(coded[names.index(n)]) for n in active}, "kind": "noise check",
+                         "reason": "verification runs stopped at the noise check: replicates of the set the search "
+                                   "had stopped at", "angles_deg": values.tolist(), "predicted_deg": best["mean"],
+                         "predicted_sd_deg": best["sd"], "seeds": list(check["seeds"]),
+                         "status": ["finished"] * len(values)})
+        decisions.append(Decision("search again", len(values), (
+            f"the search had stopped ({stop_reason}); {check['reason']}")))
+        self._used += len(values)
+        return np.vstack([X, np.repeat(coded[None, :], len(values), axis=0)]), np.append(y, values)
 
     # --- data -------------------------------------------------------------------------------------
 
@@ -844,8 +893,33 @@ class Strategy(_Strategy):
                                          alpha=self._nominal_alpha(max(cfg.verification.runs, 30)))
         return int(min(self._verification_cap(), max(cfg.verification.runs, needed)))
 
-    def _verification_design(self, outlook: dict[str, Any], left: int) -> VerificationDesign | None:
-        """The verification's plan from the last outlook (seed sd measured by replicates)."""
+    def _verification_design(self, outlook: dict[str, Any], left: int, stop_kind: str = "",
+                             batch: int = 1) -> VerificationDesign | None:
+        """The verification's plan from the last outlook (seed sd measured by replicates), with the
+        noise check on its first runs where the budget left could search again."""
+        design = self._looks_design(outlook, left)
+        check = self._noise_check(outlook, left, stop_kind, batch, design)
+        return design if design is None or check is None else replace(design, check=check)
+
+    def _noise_check(self, outlook: dict[str, Any], left: int, stop_kind: str, batch: int,
+                     design: VerificationDesign | None) -> NoiseCheck | None:
+        """The check of the seed noise on the verification's first runs: as many as the verification
+        floor (rounded up to whole batches, within the first look), once a study, after a stop the
+        search made sure of its set ("reached", "balanced"), and only where the runs left after it
+        hold one more batch of search and another verification floor."""
+        level = self.options.noise_check
+        if design is None or level <= 0 or self._checks or stop_kind not in ("reached", "balanced"):
+            return None
+        runs = max(self.cfg.verification.runs, outlook["floor"])
+        runs = min(int(math.ceil(runs / batch) * batch), design.first)
+        if left - runs < outlook["floor"] + batch:
+            return None
+        return NoiseCheck(runs=int(runs), noise_sd_deg=tuple(float(v) for v in outlook["noise_sd"]), level=level,
+                          reason=("A model that reads seed noise as shape is sure of a set too soon; the "
+                                  f"{left - runs} runs left after these search again with the noise they measure"))
+
+    def _looks_design(self, outlook: dict[str, Any], left: int) -> VerificationDesign | None:
+        """The verification's first look and number of looks."""
         if self.cfg.verification_test != "equivalence" or left <= 0:
             return None
         first = int(min(max(self.cfg.verification.runs, outlook["floor"]), left))
