@@ -93,15 +93,18 @@ class ScreeningRecord:
 
 @dataclass(frozen=True)
 class NoiseCheck:
-    """A check of the seed noise the strategy measured, on the verification's first `runs` runs:
-    where their variance is too large for it (posterior predictive p < `level`: the mean over the
-    strategy's seed-sd nodes of P(chi2_{n-1} >= (n - 1) s^2 / sd^2)), the verification stops there,
-    untested, and the strategy searches again with those runs (`Strategy.search_again`)."""
+    """A check of the seed noise the strategy measured on the verification's runs so far: after its
+    first `runs` runs, after twice as many, ... before the first look, and at every look that goes
+    on, while `keep` runs are left. Where their variance is too large for it (posterior predictive
+    p < `level`: the mean over the strategy's seed-sd nodes of P(chi2_{n-1} >= (n - 1) s^2 / sd^2)),
+    the verification stops there, untested, and the strategy searches again with those runs
+    (`Strategy.search_again`)."""
 
     runs: int
     noise_sd_deg: tuple[float, ...]  # the seed sds the strategy's stop rule averaged over
     level: float
     reason: str
+    keep: int = 0  # runs the verification must still have left for a return to be worth it
 
 
 @dataclass(frozen=True)

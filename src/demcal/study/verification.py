@@ -110,27 +110,38 @@ def run_verification(core: StudyCore, calibration: Calibration, *, budget: int |
             f"level {nominal:.4g} so that the chance any look passes a set on the margin edge is {alpha:g} (Pocock)")))
     params = calibration.params
     check = design.check if test == "equivalence" and design is not None else None
-    if check is not None:  # the seed noise the strategy measured, checked on the first runs before any look
-        k = int(min(max(2, check.runs), first))
-        seeds = fresh_seeds(core, k, first_point)
-        results = core.evaluate(STAGE, [DesignPoint(first_point + i, params, 1) for i in range(k)], seeds=seeds)
+    checked: dict | None = None  # the figures of the last noise check that passed
+
+    def noise_checked(results: list) -> VerificationRecord | None:
+        """The check on the runs so far; a record that returns them to the strategy where it fails."""
+        nonlocal checked
         values = [r.angles[0] for r in results if r.finished]
-        figures = noise_check_figures(values, check) if len(values) >= 2 else None
-        if figures is not None and figures["returned"]:
-            reason = (f"the first {len(values)} verification runs spread with sd {figures['sd_deg']:.3g} deg (mean "
-                      f"{figures['mean_deg']:.3f} deg): too wide for the seed sd the search measured ("
-                      + ", ".join(f"{v:.3g}" for v in check.noise_sd_deg) + f" deg; posterior predictive p = "
-                      f"{figures['p']:.3g} < {check.level:g}). {check.reason}; untested, they go back to the "
-                      "search as replicates of this set, and its next set is verified at seeds after them")
-            core.log(f"verification: {reason}")
-            return VerificationRecord(params=dict(params), values_deg=tuple(values), test=test, t_test={},
-                                      equivalence={}, margin_deg=margin, verified=False, points=tuple(results),
-                                      decisions=(*decisions, Decision("noise check", "returned", reason)),
-                                      returned=True, noise_check=jsonable(figures))
-        if figures is not None:
-            decisions.append(Decision("noise check", "passed", (
-                f"the first {len(values)} verification runs spread with sd {figures['sd_deg']:.3g} deg, as the search "
-                f"measured (posterior predictive p = {figures['p']:.3g} >= {check.level:g})")))
+        if len(values) < 2 or most - len(results) < check.keep:
+            return None
+        figures = noise_check_figures(values, check)
+        if not figures["returned"]:
+            checked = figures
+            return None
+        reason = (f"the first {len(values)} verification runs spread with sd {figures['sd_deg']:.3g} deg (mean "
+                  f"{figures['mean_deg']:.3f} deg): too wide for the seed sd the search measured ("
+                  + ", ".join(f"{v:.3g}" for v in check.noise_sd_deg) + f" deg; posterior predictive p = "
+                  f"{figures['p']:.3g} < {check.level:g}). {check.reason}; untested, they go back to the search as "
+                  "replicates of this set, and its next set is verified at seeds after them")
+        core.log(f"verification: {reason}")
+        return VerificationRecord(params=dict(params), values_deg=tuple(values), test=test, t_test={},
+                                  equivalence={}, margin_deg=margin, verified=False, points=tuple(results),
+                                  decisions=(*decisions, Decision("noise check", "returned", reason)),
+                                  returned=True, noise_check=jsonable(figures))
+
+    if check is not None:  # before the first look: at check.runs, then doubling, while runs stay for a return
+        k = max(2, check.runs)
+        while k < first:
+            results = core.evaluate(STAGE, [DesignPoint(first_point + i, params, 1) for i in range(k)],
+                                    seeds=fresh_seeds(core, k, first_point))
+            back = noise_checked(results)
+            if back is not None:
+                return back
+            k *= 2
     n = first
     looks: list[dict] = []
     while True:
@@ -146,6 +157,11 @@ def run_verification(core: StudyCore, calibration: Calibration, *, budget: int |
             tost = equivalence_test(values, target, margin, alpha=nominal)
         looks.append({"n": len(values), "mean": tost.mean, "ci_tost": list(tost.ci_tost), "p": tost.p,
                       "nominal_alpha": nominal, "decision": tost.decision})
+        if check is not None and test == "equivalence" and tost.decision == "undecided" and n < most \
+                and len(looks) < plan.looks:  # a look that goes on: the noise check first
+            back = noise_checked(results)
+            if back is not None:
+                return back
         if (test != "equivalence" or tost.decision != "undecided" or n >= most or tost.warning
                 or len(looks) >= plan.looks):
             break
@@ -204,10 +220,13 @@ def run_verification(core: StudyCore, calibration: Calibration, *, budget: int |
     core.log(f"verification: {reason}")
     rows = [r.row(relative_error_pct=float(relative_error_percent(r.angles[0], target)) if r.finished else None)
             for r in results]
+    if checked is not None:
+        decisions.insert(len(decisions) - 1, Decision("noise check", "passed", (
+            f"the first {checked['n']} verification runs spread with sd {checked['sd_deg']:.3g} deg, as the search "
+            f"measured (posterior predictive p = {checked['p']:.3g} >= {check.level:g})")))
     record = VerificationRecord(params=dict(params), values_deg=tuple(values), test=test, t_test=t_dict,
                                 equivalence=jsonable(tost.to_dict()), margin_deg=margin, verified=verified,
-                                points=tuple(results), decisions=tuple(decisions),
-                                noise_check=figures if check is not None and figures is not None else None)
+                                points=tuple(results), decisions=tuple(decisions), noise_check=jsonable(checked))
     core.save_stage(STAGE, {**record.summary(), "target_deg": target, "runs": rows, "looks": looks,
                             "t_test_reason": t_reason, "equivalence_reason": e_reason}, decisions)
     return record

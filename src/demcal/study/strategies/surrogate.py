@@ -903,20 +903,21 @@ class Strategy(_Strategy):
 
     def _noise_check(self, outlook: dict[str, Any], left: int, stop_kind: str, batch: int,
                      design: VerificationDesign | None) -> NoiseCheck | None:
-        """The check of the seed noise on the verification's first runs: as many as the verification
-        floor (rounded up to whole batches, within the first look), once a study, after a stop the
-        search made sure of its set ("reached", "balanced"), and only where the runs left after it
-        hold one more batch of search and another verification floor."""
+        """The check of the seed noise on the verification's runs so far (first after as many as the
+        verification floor, rounded up to whole batches), once a study, after a stop the search made
+        sure of its set ("reached", "balanced"), while the runs left hold one more batch of search
+        and another verification floor."""
         level = self.options.noise_check
         if design is None or level <= 0 or self._checks or stop_kind not in ("reached", "balanced"):
             return None
         runs = max(self.cfg.verification.runs, outlook["floor"])
         runs = min(int(math.ceil(runs / batch) * batch), design.first)
-        if left - runs < outlook["floor"] + batch:
+        keep = int(outlook["floor"] + batch)
+        if left - runs < keep:
             return None
         return NoiseCheck(runs=int(runs), noise_sd_deg=tuple(float(v) for v in outlook["noise_sd"]), level=level,
-                          reason=("A model that reads seed noise as shape is sure of a set too soon; the "
-                                  f"{left - runs} runs left after these search again with the noise they measure"))
+                          keep=keep, reason=("A model that reads seed noise as shape is sure of a set too soon; the "
+                                             "runs left after these search again with the noise they measure"))
 
     def _looks_design(self, outlook: dict[str, Any], left: int) -> VerificationDesign | None:
         """The verification's first look and number of looks."""
