@@ -56,6 +56,11 @@
 6. After a verification that fails (`revise`): its runs join the model as replicates of the tested
    set, the candidate is chosen again, and a setting the model now prefers is the calibrated set
    reported -- NOT verified, the verdict kept the tested set's (decision "revised set").
+7. The noise check (`noise_check`, once a study): the verification's runs so far are checked
+   against the seed sd the stop rule averaged over (posterior predictive p of their variance);
+   where they spread too widely for it, they go back to the search, untested, as replicates of
+   the tested set (`search_again`: the search replayed to the stop it made, the runs taken there),
+   and the set it stops at next is verified at fresh seeds after them (decision "search again").
 
 Deterministic given the stored runs: the same runs give the same fits (fixed random_state,
 fixed Sobol candidates) and the same next batch; a resumed study takes any batch it had
