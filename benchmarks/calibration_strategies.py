@@ -12,7 +12,11 @@ a batch of 2 (the 2-core machine). Per strategy and noise level it prints:
   verified); `tested_accuracy_rate` the same at the set the verification tested;
 - verification rate and false-verification rate (verified, yet the noise-free angle lies outside
   the margin), the equivalence margin set to max(0.5, 0.8 sd) deg;
-- median and maximum runs used (verification included).
+- median and maximum runs used (verification included);
+- the verification rate's 95 % Wilson interval (`verification_rate_ci95`: a 120-study block has a
+  standard error of about 0.035, so a block's rate is a draw, not the strategy's rate), and for
+  the surrogate its stop rule's own forecast at the stop, P(placed within its margin and
+  verified), averaged over the studies (`mean_forecast`).
 
 The paper chain decides `verified` by its own one-sample t-test (5 runs, as the paper); the TOST
 on those same 5 runs is printed beside it (`equivalence_on_paper_runs`).
@@ -199,9 +203,18 @@ def one_study(job: tuple[str, str, float, int, float | None, int, bool, dict]) -
         u = result.calibration.uncertainty
         out.update({"stop": u.get("stop"), "seed_sd_estimate_deg": u.get("seed_sd_deg"),
                     "posterior_sd_deg": u.get("posterior_sd_deg"),
+                    # the stop rule's own forecast: P(placed within its margin and verified) at the stop
+                    "forecast": u.get("success_probability"),
                     # the verification's noise check sent its first runs back to the search
                     "searched_again": any(d.what == "search again" for d in result.calibration.decisions)})
     return out
+
+
+def wilson(successes: int, n: int) -> list[float] | None:
+    """The 95 % Wilson score interval of a rate (statsmodels)."""
+    from statsmodels.stats.proportion import proportion_confint
+
+    return [round(float(v), 3) for v in proportion_confint(successes, n, alpha=0.05, method="wilson")] if n else None
 
 
 def summarise(rows: list[dict], strategy: str, noise_sd: float, margin_given: float | None = None,
@@ -218,6 +231,7 @@ def summarise(rows: list[dict], strategy: str, noise_sd: float, margin_given: fl
         # the accuracy of the sets the verification tested, before any revision after a failed one
         "tested_accuracy_rate": rate("tested_accurate"), "revised": sum(bool(r.get("revised")) for r in rows),
         "searched_again": sum(bool(r.get("searched_again")) for r in rows),
+        "verification_rate_ci95": wilson(sum(bool(r.get("verified")) for r in rows), n),
         "false_verification_rate": rate("false_verified"),
         "false_verification_among_outside": (round(sum(r["false_verified"] for r in outside) / len(outside), 3)
                                              if outside else None),
@@ -234,6 +248,12 @@ def summarise(rows: list[dict], strategy: str, noise_sd: float, margin_given: fl
                      for shape in sorted({r["shape"] for r in rows})
                      for group in [[r for r in rows if r["shape"] == shape]]},
     }
+    # the tuning set against the held-out one: what the strategy does on responses it was not tuned on
+    summary["by_set"] = {name: {"studies": len(group), "accuracy_rate": round(sum(r["accurate"] for r in group) / len(group), 3),
+                                "verification_rate": round(sum(r["verified"] for r in group) / len(group), 3),
+                                "verification_rate_ci95": wilson(sum(r["verified"] for r in group), len(group))}
+                         for name, shapes in (("tuning", TUNING), ("heldout", HELDOUT))
+                         for group in [[r for r in rows if r["shape"] in shapes]] if group}
     if strategy == "paper":
         summary["equivalence_on_paper_runs_rate"] = rate("equivalence_on_paper_runs")
         summary["false_equivalence_on_paper_runs_rate"] = rate("false_equivalence_on_paper_runs")
@@ -246,6 +266,10 @@ def summarise(rows: list[dict], strategy: str, noise_sd: float, margin_given: fl
             summary["targets"]["median_runs <= 25"] = (summary["median_runs"] or 0) <= 25
         estimates = [r["seed_sd_estimate_deg"] for r in rows if r.get("seed_sd_estimate_deg")]
         summary["median_seed_sd_estimate_deg"] = round(statistics.median(estimates), 3) if estimates else None
+        # the stop rule's forecast P(placed and verified), averaged: beside the verification rate, whether
+        # the strategy knows its chances at this noise and budget
+        forecasts = [r["forecast"] for r in rows if r.get("forecast") is not None]
+        summary["mean_forecast"] = round(statistics.fmean(forecasts), 3) if forecasts else None
         summary["stops"] = {k: sum(r.get("stop") == k for r in rows) for k in ("reached", "balanced", "budget", "unreachable")}
     return summary
 
