@@ -217,6 +217,12 @@ def wilson(successes: int, n: int) -> list[float] | None:
     return [round(float(v), 3) for v in proportion_confint(successes, n, alpha=0.05, method="wilson")] if n else None
 
 
+def group_rates(group: list[dict]) -> dict:
+    """Accuracy and verification rates of a group of studies (a response, a response set)."""
+    return {key: round(sum(r[flag] for r in group) / len(group), 3)
+            for key, flag in (("accuracy_rate", "accurate"), ("verification_rate", "verified"))}
+
+
 def summarise(rows: list[dict], strategy: str, noise_sd: float, margin_given: float | None = None,
               max_runs: int = 60) -> dict:
     n = len(rows)
@@ -242,18 +248,16 @@ def summarise(rows: list[dict], strategy: str, noise_sd: float, margin_given: fl
         "max_abs_error_deg": round(max(abs(r["calibrated_error_deg"]) for r in rows if "calibrated_error_deg" in r), 3)
         if runs else None,
         "errors": [r["error"] for r in rows if "error" in r][:3],
-        "by_shape": {shape: {"accuracy_rate": round(sum(r["accurate"] for r in group) / len(group), 3),
-                             "verification_rate": round(sum(r["verified"] for r in group) / len(group), 3),
+        "by_shape": {shape: {**group_rates(group),
                              "median_runs": statistics.median([r["runs"] for r in group if r.get("runs")] or [0])}
                      for shape in sorted({r["shape"] for r in rows})
                      for group in [[r for r in rows if r["shape"] == shape]]},
+        # the tuning set against the held-out one: what the strategy does on responses it was not tuned on
+        "by_set": {name: {"studies": len(group), **group_rates(group),
+                          "verification_rate_ci95": wilson(sum(r["verified"] for r in group), len(group))}
+                   for name, shapes in (("tuning", TUNING), ("heldout", HELDOUT))
+                   for group in [[r for r in rows if r["shape"] in shapes]] if group},
     }
-    # the tuning set against the held-out one: what the strategy does on responses it was not tuned on
-    summary["by_set"] = {name: {"studies": len(group), "accuracy_rate": round(sum(r["accurate"] for r in group) / len(group), 3),
-                                "verification_rate": round(sum(r["verified"] for r in group) / len(group), 3),
-                                "verification_rate_ci95": wilson(sum(r["verified"] for r in group), len(group))}
-                         for name, shapes in (("tuning", TUNING), ("heldout", HELDOUT))
-                         for group in [[r for r in rows if r["shape"] in shapes]] if group}
     if strategy == "paper":
         summary["equivalence_on_paper_runs_rate"] = rate("equivalence_on_paper_runs")
         summary["false_equivalence_on_paper_runs_rate"] = rate("false_equivalence_on_paper_runs")
